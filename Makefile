@@ -1,0 +1,28 @@
+# The two quick-start commands, and the rest. Every target bootstraps .venv first.
+.PHONY: sim test bench lint schemas keys clean
+
+VENV := .venv/bin
+
+sim: .venv/.magellan-lock
+	$(VENV)/magellan sim $(ARGS)
+
+test: .venv/.magellan-lock
+	$(VENV)/python -m pytest $(ARGS)
+
+bench: .venv/.magellan-lock
+	$(VENV)/python tests/bench/bench_runtime.py $(ARGS)
+
+lint: .venv/.magellan-lock
+	$(VENV)/ruff check . && $(VENV)/ruff format --check . && $(VENV)/mypy .
+
+schemas: .venv/.magellan-lock
+	$(VENV)/magellan schemas export schemas/json
+
+keys: .venv/.magellan-lock
+	$(VENV)/magellan keys
+
+.venv/.magellan-lock: uv.lock pyproject.toml scripts/bootstrap
+	scripts/bootstrap
+
+clean:
+	rm -rf .venv .tools .pytest_cache .mypy_cache .ruff_cache

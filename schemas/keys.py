@@ -1,0 +1,312 @@
+"""The key-expression registry: every Zenoh key of Magellan, bound to one model.
+
+This is the contract between services (DESIGN.md "Conventions"). A key is
+``magellan/<robot>/<area>/<name>``; templates hold ``{robot}`` and, for the
+per-service keys, ``{service}`` and ``{name}``. Nothing outside ``schemas/``
+writes a key as a string literal: it formats a ``KeySpec`` from here.
+"""
+
+from __future__ import annotations
+
+import re
+import string
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+from schemas.base import NAME_PATTERN, Model
+from schemas.messages import (
+    ActionReply,
+    ActionRequest,
+    Bumper,
+    Buttons,
+    CameraFrameHeader,
+    Clock,
+    ConditionEvent,
+    EStop,
+    FsmState,
+    FsmTransition,
+    GpsFix,
+    GroundTruth,
+    Health,
+    Imu,
+    PoseWithCovariance,
+    RegistryReply,
+    Route,
+    SonarScan,
+    TargetTrack,
+    WheelOdometry,
+    WheelSpeedCommand,
+)
+
+ROOT = "magellan"
+DEFAULT_ROBOT = "bruce"
+
+EXECUTIVE = "executive"
+"""Publisher name meaning 'the executive level': the gateway on the robot, the simulator in simulation."""
+SERVICES = ("orchestrator", "localization", "motion", "vision", "planner", "gateway", "simulator")
+"""Every service of the stack, in start order of the executive level last."""
+
+
+class KeyKind(StrEnum):
+    """How a key is used on the wire."""
+
+    TOPIC = "topic"  # put / subscribe
+    QUERYABLE = "queryable"  # get / reply
+    LIVELINESS = "liveliness"  # token, no payload
+
+
+class Encoding(StrEnum):
+    """Zenoh encodings used by Magellan payloads."""
+
+    JSON = "application/json"
+    JPEG = "image/jpeg"
+
+
+_NAME = re.compile(NAME_PATTERN)
+
+
+@dataclass(frozen=True)
+class KeySpec:
+    """One key template and its contract.
+
+    ``model`` is the payload model; for a queryable it is the request model
+    and ``reply_model`` the reply's. For JPEG keys, ``model`` is the
+    attachment model and the payload is the image.
+    """
+
+    template: str
+    model: type[Model] | None
+    kind: KeyKind
+    publisher: str
+    subscribers: tuple[str, ...]
+    rate_hz: float | None
+    description: str
+    encoding: Encoding = Encoding.JSON
+    reply_model: type[Model] | None = None
+    sim_only: bool = False
+    urgent: bool = False
+    """Safety-relevant: sent at the highest priority, never batched."""
+    lossless: bool = False
+    """An event that must not be lost: blocks rather than drops under congestion."""
+    fields: tuple[str, ...] = field(init=False)
+
+    def __post_init__(self) -> None:
+        names = tuple(name for _, name, _, _ in string.Formatter().parse(self.template) if name)
+        object.__setattr__(self, "fields", names)
+
+    def key(self, *, robot: str = DEFAULT_ROBOT, **parts: str) -> str:
+        """The concrete key for ``robot`` (and ``service``/``name`` where the template has them)."""
+        values = {"robot": robot, **parts}
+        missing = [name for name in self.fields if name not in values]
+        if missing:
+            raise KeyError(f"{self.template} needs {', '.join(missing)}")
+        for name in self.fields:
+            if not _NAME.match(values[name]):
+                raise ValueError(f"{name}={values[name]!r} is not a valid key part ({NAME_PATTERN})")
+        return self.template.format(**{name: values[name] for name in self.fields})
+
+    def pattern(self, *, robot: str = DEFAULT_ROBOT, **parts: str) -> str:
+        """A key expression matching every concrete key (missing parts become ``*``)."""
+        values = {"robot": robot, **parts}
+        return self.template.format(**{name: values.get(name, "*") for name in self.fields})
+
+
+def _topic(
+    template: str,
+    model: type[Model],
+    publisher: str,
+    subscribers: tuple[str, ...],
+    rate_hz: float | None,
+    description: str,
+    *,
+    encoding: Encoding = Encoding.JSON,
+    sim_only: bool = False,
+    urgent: bool = False,
+    lossless: bool = False,
+) -> KeySpec:
+    return KeySpec(
+        f"{ROOT}/{{robot}}/{template}",
+        model,
+        KeyKind.TOPIC,
+        publisher,
+        subscribers,
+        rate_hz,
+        description,
+        encoding=encoding,
+        sim_only=sim_only,
+        urgent=urgent,
+        lossless=lossless,
+    )
+
+
+ALL = "all"
+FUNCTIONAL = ("localization", "motion", "vision", "planner")
+
+GPS = _topic("sensors/gps", GpsFix, EXECUTIVE, ("localization",), 5.0, "GNSS fix, WGS84, with velocity and HDOP.")
+IMU = _topic("sensors/imu", Imu, EXECUTIVE, ("localization",), 100.0, "9-axis IMU sample, body frame.")
+WHEELS = _topic(
+    "sensors/wheels",
+    WheelOdometry,
+    EXECUTIVE,
+    ("localization", "motion", "vision"),
+    50.0,
+    "Wheel angular speeds and encoder counts.",
+)
+SONAR = _topic("sensors/sonar", SonarScan, EXECUTIVE, ("motion", "planner"), 10.0, "The 11 ultrasonic ranges.")
+BUMPER = _topic("sensors/bumper", Bumper, EXECUTIVE, ("motion", "vision", "orchestrator"), 20.0, "Front contact bar.")
+BUTTONS = _topic("sensors/buttons", Buttons, EXECUTIVE, ("orchestrator",), 10.0, "Start and stop buttons.")
+CAMERA = _topic(
+    "sensors/camera",
+    CameraFrameHeader,
+    EXECUTIVE,
+    ("vision",),
+    10.0,
+    "Forward camera: JPEG payload, header model in the attachment.",
+    encoding=Encoding.JPEG,
+)
+POSE = _topic(
+    "state/pose",
+    PoseWithCovariance,
+    "localization",
+    ("motion", "planner", "vision", "orchestrator"),
+    50.0,
+    "Fused pose, velocity and covariance in ENU.",
+)
+TARGET = _topic("state/target", TargetTrack, "vision", ("motion", "orchestrator"), 10.0, "Tracked cone, body frame.")
+ROUTE = _topic(
+    "plan/route", Route, "planner", ("motion",), None, "Planned route as ENU segments, on each plan.", lossless=True
+)
+WHEEL_SPEEDS = _topic(
+    "actuators/wheel_speeds",
+    WheelSpeedCommand,
+    "motion",
+    (EXECUTIVE,),
+    20.0,
+    "Wheel-speed setpoints for the executive level's MRAC.",
+    urgent=True,
+)
+ESTOP = _topic(
+    "actuators/estop",
+    EStop,
+    "orchestrator",
+    (EXECUTIVE, "motion"),
+    None,
+    "Emergency stop; the executive level zeroes the motors at once.",
+    urgent=True,
+    lossless=True,
+)
+FSM_STATE = _topic(
+    "orchestrator/state",
+    FsmState,
+    "orchestrator",
+    (ALL,),
+    1.0,
+    "Current FSM state, on every transition and once a second.",
+    lossless=True,
+)
+FSM_TRANSITION = _topic(
+    "orchestrator/transition",
+    FsmTransition,
+    "orchestrator",
+    (ALL,),
+    None,
+    "Each FSM transition with its trigger.",
+    lossless=True,
+)
+SIM_CLOCK = _topic(
+    "sim/clock", Clock, "simulator", (ALL,), 100.0, "Simulation time; services follow it in simulation.", sim_only=True
+)
+GROUND_TRUTH = _topic(
+    "sim/ground_truth",
+    GroundTruth,
+    "simulator",
+    ("referee",),
+    50.0,
+    "True robot state; never read by the functional level.",
+    sim_only=True,
+)
+
+HEALTH = KeySpec(
+    f"{ROOT}/{{robot}}/{{service}}/health",
+    Health,
+    KeyKind.TOPIC,
+    "{service}",
+    (ALL,),
+    1.0,
+    "Periodic health and counters of a service.",
+)
+CONDITION = KeySpec(
+    f"{ROOT}/{{robot}}/{{service}}/condition/{{name}}",
+    ConditionEvent,
+    KeyKind.TOPIC,
+    "{service}",
+    ("orchestrator",),
+    None,
+    "A condition raised or cleared by a module.",
+    lossless=True,
+)
+ACTION = KeySpec(
+    f"{ROOT}/{{robot}}/{{service}}/action/{{name}}",
+    ActionRequest,
+    KeyKind.QUERYABLE,
+    "{service}",
+    ("orchestrator",),
+    None,
+    "An action a module serves; params validated by its own model.",
+    reply_model=ActionReply,
+)
+REGISTRY = KeySpec(
+    f"{ROOT}/{{robot}}/{{service}}/registry",
+    None,
+    KeyKind.QUERYABLE,
+    "{service}",
+    ("orchestrator",),
+    None,
+    "What the service declares: actions, conditions, keys.",
+    reply_model=RegistryReply,
+)
+ALIVE = KeySpec(
+    f"{ROOT}/{{robot}}/{{service}}/alive",
+    None,
+    KeyKind.LIVELINESS,
+    "{service}",
+    ("orchestrator", EXECUTIVE),
+    None,
+    "Liveliness token held while the service runs.",
+)
+
+REGISTRY_KEYS: tuple[KeySpec, ...] = (
+    GPS,
+    IMU,
+    WHEELS,
+    SONAR,
+    BUMPER,
+    BUTTONS,
+    CAMERA,
+    POSE,
+    TARGET,
+    ROUTE,
+    WHEEL_SPEEDS,
+    ESTOP,
+    FSM_STATE,
+    FSM_TRANSITION,
+    SIM_CLOCK,
+    GROUND_TRUTH,
+    HEALTH,
+    CONDITION,
+    ACTION,
+    REGISTRY,
+    ALIVE,
+)
+"""Every key of the stack. ``magellan keys`` prints this table."""
+
+
+def find_spec(key: str) -> KeySpec | None:
+    """The spec whose template matches a concrete key, or None."""
+    for spec in REGISTRY_KEYS:
+        regex = re.escape(spec.template)
+        for name in spec.fields:
+            regex = regex.replace(re.escape("{" + name + "}"), "[^/]+")
+        if re.fullmatch(regex, key):
+            return spec
+    return None

@@ -1,0 +1,375 @@
+"""Messages of the control cycle (DESIGN.md "Data flow") and of the service runtime.
+
+Units are SI and angles radians; field names carry the unit. Positions and
+velocities are in the ENU frame of the course origin unless the header's
+frame says otherwise. Covariances are row-major.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum, StrEnum
+from typing import Annotated, Literal, Self
+
+from pydantic import Field, JsonValue, model_validator
+
+from schemas.base import (
+    FRAME_BASE,
+    Message,
+    Model,
+    Name,
+    NonNegative,
+    Point2,
+    Quaternion,
+    Vector3,
+    square_matrix,
+)
+
+MAX_SONARS = 32
+MAX_SEGMENTS = 10_000
+MAX_COUNTERS = 256
+MAX_PARAMS = 64
+
+# --------------------------------------------------------------------------- sensors
+
+
+class FixQuality(IntEnum):
+    """NMEA 0183 GGA fix quality indicator."""
+
+    INVALID = 0
+    GPS = 1
+    DGPS = 2
+    PPS = 3
+    RTK_FIXED = 4
+    RTK_FLOAT = 5
+    ESTIMATED = 6
+    MANUAL = 7
+    SIMULATION = 8
+
+
+class GpsFix(Message):
+    """A GNSS position and velocity fix (paper Section 5.2, measurement of Eq. 6)."""
+
+    latitude_deg: float = Field(ge=-90.0, le=90.0, description="WGS84 latitude, degrees.")
+    longitude_deg: float = Field(ge=-180.0, le=180.0, description="WGS84 longitude, degrees.")
+    altitude_m: float = Field(default=0.0, ge=-1000.0, le=10_000.0, description="Ellipsoidal height, m.")
+    fix_quality: FixQuality = FixQuality.GPS
+    satellites: int = Field(default=0, ge=0, le=128)
+    hdop: NonNegative = Field(default=1.0, le=99.99, description="Horizontal dilution of precision.")
+    position_covariance_m2: list[float] = square_matrix(3, "ENU position covariance, m^2.")
+    velocity_enu_mps: Vector3 | None = Field(default=None, description="Velocity over ground, ENU, m/s.")
+    velocity_variance_m2ps2: NonNegative = 0.0
+
+
+class Imu(Message):
+    """A 9-axis IMU sample in the body frame (gyro, accelerometer, magnetometer)."""
+
+    angular_velocity_rps: Vector3
+    linear_acceleration_mps2: Vector3
+    magnetic_field_t: Vector3 = Field(description="Magnetic flux density, tesla, body frame.")
+    gyro_variance_r2ps2: NonNegative = 0.0
+    accel_variance_m2ps4: NonNegative = 0.0
+    mag_variance_t2: NonNegative = 0.0
+
+
+class WheelOdometry(Message):
+    """Wheel encoder reading of the two sides of the differential drive (Eqs. 1-2)."""
+
+    left_angular_velocity_rps: float = Field(ge=-500.0, le=500.0, description="Left wheel speed, rad/s.")
+    right_angular_velocity_rps: float = Field(ge=-500.0, le=500.0, description="Right wheel speed, rad/s.")
+    left_ticks: int = Field(default=0, description="Cumulative encoder count, left.")
+    right_ticks: int = Field(default=0, description="Cumulative encoder count, right.")
+
+
+class SonarScan(Message):
+    """One reading of every ultrasonic ranger; ``angles_rad`` are their body-frame bearings."""
+
+    ranges_m: list[NonNegative] = Field(min_length=1, max_length=MAX_SONARS)
+    angles_rad: list[float] = Field(min_length=1, max_length=MAX_SONARS)
+    min_range_m: NonNegative = 0.02
+    max_range_m: float = Field(default=6.0, gt=0.0, le=50.0)
+    beam_width_rad: float = Field(default=0.5, gt=0.0, lt=3.2)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Self:
+        if len(self.ranges_m) != len(self.angles_rad):
+            raise ValueError(f"ranges_m has {len(self.ranges_m)} entries but angles_rad has {len(self.angles_rad)}")
+        if self.min_range_m >= self.max_range_m:
+            raise ValueError("min_range_m must be below max_range_m")
+        return self
+
+
+class Bumper(Message):
+    """The front contact bar."""
+
+    pressed: bool
+
+
+class Buttons(Message):
+    """The robot's start and stop buttons."""
+
+    start: bool = False
+    stop: bool = False
+
+
+class CameraFrameHeader(Message):
+    """Attachment of a camera frame; the payload is the JPEG image itself."""
+
+    width_px: int = Field(ge=1, le=8192)
+    height_px: int = Field(ge=1, le=8192)
+    fx_px: float = Field(gt=0.0, description="Focal length along x, pixels.")
+    fy_px: float = Field(gt=0.0, description="Focal length along y, pixels.")
+    cx_px: float = Field(ge=0.0, description="Principal point x, pixels.")
+    cy_px: float = Field(ge=0.0, description="Principal point y, pixels.")
+    mount_height_m: NonNegative = Field(default=0.3, description="Optical centre above ground, m.")
+    format: Literal["jpeg"] = "jpeg"
+
+
+# --------------------------------------------------------------------------- state
+
+
+class FilterKind(StrEnum):
+    """Which fusion filter produced an estimate (paper Section 5.2)."""
+
+    EKF = "ekf"
+    UKF = "ukf"
+
+
+class EstimateStatus(StrEnum):
+    """How far an estimate can be trusted."""
+
+    UNINITIALISED = "uninitialised"
+    OK = "ok"
+    DEGRADED = "degraded"
+    LOST = "lost"
+
+
+class PoseWithCovariance(Message):
+    """Fused robot state x = [q, r, v] (Eq. 4a) in the ENU frame.
+
+    Covariances follow ROS ``PoseWithCovariance`` and ``TwistWithCovariance``:
+    ``pose_covariance`` is 6x6 over (x, y, z, rotation about x, y, z) in
+    m^2, m rad and rad^2; ``velocity_covariance_m2ps2`` is 3x3 over the ENU
+    velocity. The position-velocity cross terms stay inside the filter.
+    """
+
+    position_m: Vector3
+    orientation: Quaternion
+    velocity_mps: Vector3
+    pose_covariance: list[float] = square_matrix(6, "Pose covariance, row-major 6x6 (x, y, z, rx, ry, rz).")
+    velocity_covariance_m2ps2: list[float] = square_matrix(3, "Velocity covariance, row-major 3x3.")
+    filter: FilterKind = FilterKind.EKF
+    status: EstimateStatus = EstimateStatus.UNINITIALISED
+    gps_age_s: NonNegative | None = Field(default=None, description="Time since the last accepted GPS fix.")
+
+
+class TargetTrack(Message):
+    """The cone tracked by vision, in the body frame (paper Section 5.4, Eq. 27)."""
+
+    visible: bool
+    cone_id: Name | None = None
+    distance_m: NonNegative = 0.0
+    bearing_rad: float = Field(default=0.0, ge=-3.2, le=3.2, description="Left positive, from body x.")
+    x_m: float = 0.0
+    y_m: float = 0.0
+    covariance_m2: list[float] = square_matrix(2, "Covariance of (x_m, y_m), row-major 2x2.")
+    rejections_in_row: int = Field(default=0, ge=0)
+
+
+class Segment(Model):
+    """One straight piece of a route, ENU metres."""
+
+    start: Point2
+    end: Point2
+
+
+class Route(Message):
+    """A planned route as line segments in the ENU frame (paper Section 5.5)."""
+
+    segments: list[Segment] = Field(max_length=MAX_SEGMENTS)
+    goal_id: Name | None = Field(default=None, description="Cone this route leads to, if any.")
+    planner: str = Field(default="rrt", max_length=64)
+    length_m: NonNegative = 0.0
+
+    @model_validator(mode="after")
+    def _chained(self) -> Self:
+        for index, (a, b) in enumerate(zip(self.segments, self.segments[1:], strict=False)):
+            if abs(a.end.x_m - b.start.x_m) > 1e-6 or abs(a.end.y_m - b.start.y_m) > 1e-6:
+                raise ValueError(f"segment {index + 1} does not start where segment {index} ends")
+        return self
+
+
+# --------------------------------------------------------------------------- actuators
+
+MAX_WHEEL_SPEED_RPS = 200.0
+
+
+class WheelSpeedCommand(Message):
+    """Wheel angular-speed setpoints for the MRAC controller (Eq. 23), rad/s."""
+
+    left_rps: float = Field(ge=-MAX_WHEEL_SPEED_RPS, le=MAX_WHEEL_SPEED_RPS)
+    right_rps: float = Field(ge=-MAX_WHEEL_SPEED_RPS, le=MAX_WHEEL_SPEED_RPS)
+
+
+class EStop(Message):
+    """Emergency stop: while engaged, the executive level holds the motors at zero."""
+
+    engaged: bool
+    source: str = Field(default="operator", max_length=64)
+    reason: str = Field(default="", max_length=512)
+
+
+# --------------------------------------------------------------------------- organisational level
+
+
+class FsmState(Message):
+    """The orchestrator's current state, published on every transition."""
+
+    state: Name
+    last_state: Name | None = None
+    mission: str = Field(default="", max_length=256)
+    reason: str = Field(default="", max_length=512)
+
+
+class FsmTransition(Message):
+    """One transition of the FSM and what triggered it."""
+
+    from_state: Name | None
+    to_state: Name
+    trigger: str = Field(max_length=256, description="The rule's condition, or 'start', 'safety', 'action'.")
+    reason: str = Field(default="", max_length=512)
+
+
+Params = Annotated[dict[str, JsonValue], Field(max_length=MAX_PARAMS)]
+
+
+class ActionRequest(Model):
+    """Payload of an action query. ``params`` are validated by the action's own model."""
+
+    params: Params = Field(default_factory=dict)
+    caller: str = Field(default="cli", max_length=64)
+
+
+class ActionErrorCode(StrEnum):
+    """Generic action failure codes; a service adds its own typed codes (Nav2-style)."""
+
+    OK = "ok"
+    UNKNOWN_ACTION = "unknown_action"
+    INVALID_PARAMS = "invalid_params"
+    TIMEOUT = "timeout"
+    UNAVAILABLE = "unavailable"
+    FAILED = "failed"
+
+
+class ActionReply(Model):
+    """Reply to an action query: ``ok`` with a result, or a typed error code and a sentence."""
+
+    service: Name
+    action: Name
+    ok: bool
+    code: str = Field(default=ActionErrorCode.OK.value, max_length=64, pattern=r"^[a-z][a-z0-9_]*$")
+    message: str = Field(default="", max_length=2048)
+    result: Params = Field(default_factory=dict)
+
+
+class ConditionEvent(Message):
+    """A condition raised or cleared by a module; ``values`` carry its measurements."""
+
+    condition: Name
+    active: bool
+    values: dict[str, float | int | bool | str] = Field(default_factory=dict, max_length=MAX_PARAMS)
+    detail: str = Field(default="", max_length=512)
+
+
+class RegistryEntry(Model):
+    """One action or condition a module declares, with its parameter schema."""
+
+    name: Name
+    kind: Literal["action", "condition"]
+    description: str = Field(default="", max_length=1024)
+    params_schema: dict[str, JsonValue] = Field(default_factory=dict, description="JSON Schema of params.")
+
+
+class RegistryReply(Model):
+    """Answer of ``<service>/registry``: what the service declares and uses."""
+
+    service: Name
+    version: str = Field(max_length=64)
+    actions: list[RegistryEntry] = Field(default_factory=list, max_length=256)
+    conditions: list[RegistryEntry] = Field(default_factory=list, max_length=256)
+    publishes: list[str] = Field(default_factory=list, max_length=256)
+    subscribes: list[str] = Field(default_factory=list, max_length=256)
+
+
+class HealthStatus(StrEnum):
+    """Self-reported state of a service."""
+
+    OK = "ok"
+    DEGRADED = "degraded"
+    ERROR = "error"
+
+
+class Health(Message):
+    """Periodic health of a service with its counters (messages in, out, refused)."""
+
+    service: Name
+    status: HealthStatus = HealthStatus.OK
+    uptime_s: NonNegative
+    counters: dict[str, int] = Field(default_factory=dict, max_length=MAX_COUNTERS)
+    last_error: str | None = Field(default=None, max_length=1024)
+
+
+# --------------------------------------------------------------------------- simulation only
+
+
+class Clock(Message):
+    """Simulation time, published by the simulator; every service follows it in simulation."""
+
+    sim_time_ns: int = Field(ge=0)
+    speed: float = Field(default=1.0, gt=0.0, le=10_000.0, description="Real-time factor.")
+
+
+class GroundTruth(Message):
+    """True state of the simulated robot. No functional-level service may read it."""
+
+    position_m: Vector3
+    yaw_rad: float
+    velocity_body_mps: Vector3
+    yaw_rate_rps: float
+    left_wheel_rps: float
+    right_wheel_rps: float
+    in_contact: list[Name] = Field(default_factory=list, max_length=256)
+    collisions: int = Field(default=0, ge=0)
+    cones_touched: list[Name] = Field(default_factory=list, max_length=64)
+
+
+__all__ = [
+    "FRAME_BASE",
+    "ActionErrorCode",
+    "ActionReply",
+    "ActionRequest",
+    "Bumper",
+    "Buttons",
+    "CameraFrameHeader",
+    "Clock",
+    "ConditionEvent",
+    "EStop",
+    "EstimateStatus",
+    "FilterKind",
+    "FixQuality",
+    "FsmState",
+    "FsmTransition",
+    "GpsFix",
+    "GroundTruth",
+    "Health",
+    "HealthStatus",
+    "Imu",
+    "PoseWithCovariance",
+    "RegistryEntry",
+    "RegistryReply",
+    "Route",
+    "Segment",
+    "SonarScan",
+    "TargetTrack",
+    "WheelOdometry",
+    "WheelSpeedCommand",
+]

@@ -1,0 +1,128 @@
+"""``magellan``: the command line of the stack (typer + rich)."""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Annotated
+
+import typer
+import zenoh
+from rich.console import Console
+from rich.table import Table
+
+from schemas.export import export
+from schemas.keys import SERVICES
+from services import catalog, keytable
+from services.common.session import open_session
+from services.common.settings import DEFAULT_LOCATOR, ZenohMode, ZenohSettings
+
+app = typer.Typer(help="Magellan: a RoboMagellan autonomy stack on Zenoh.", no_args_is_help=True, add_completion=False)
+schemas_app = typer.Typer(help="The message and file schemas (the contract).", no_args_is_help=True)
+app.add_typer(schemas_app, name="schemas")
+console = Console()
+if not console.is_terminal:  # piped output: do not fold tables to 80 columns
+    console = Console(width=200)
+errors = Console(stderr=True)
+
+SIM_STACK = ("simulator", "localization", "motion", "vision", "planner", "orchestrator")
+
+
+@app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
+def run(
+    ctx: typer.Context,
+    name: Annotated[str, typer.Argument(help="service to start, e.g. planner")],
+) -> None:
+    """Start one service in this process (same as ``python -m services.NAME``); flags go to the service."""
+    try:
+        code = catalog.run(name, ctx.args)
+    except KeyError as error:
+        errors.print(f"[red]{error.args[0]}[/red]")
+        raise typer.Exit(2) from None
+    raise typer.Exit(code)
+
+
+@app.command()
+def keys(
+    markdown: Annotated[bool, typer.Option("--markdown", help="print a Markdown table")] = False,
+) -> None:
+    """Print the key table: key, model, publisher, subscribers, nominal rate."""
+    if markdown:
+        sys.stdout.write(keytable.markdown())
+        return
+    table = Table(title="Magellan keys (<robot> defaults to bruce)")
+    for column in keytable.COLUMNS:
+        table.add_column(column, overflow="fold")
+    for row in keytable.rows():
+        table.add_row(*row)
+    console.print(table)
+
+
+@app.command()
+def services() -> None:
+    """List the services of the stack and whether this checkout has each."""
+    present = set(catalog.available())
+    for name in SERVICES:
+        mark = "[green]present[/green]" if name in present else "[yellow]not built yet[/yellow]"
+        console.print(f"{name:14s} {mark}")
+
+
+@schemas_app.command("export")
+def schemas_export(
+    directory: Annotated[Path, typer.Argument(help="folder to write one JSON Schema per model into")],
+) -> None:
+    """Write one JSON Schema per model (and the version fingerprints) into DIRECTORY."""
+    try:
+        written = export(directory)
+    except ValueError as error:
+        errors.print(f"[red]{error}[/red]")
+        raise typer.Exit(1) from None
+    console.print(f"wrote {len(written)} schemas to {directory}")
+
+
+@app.command()
+def sim(
+    course: Annotated[Path | None, typer.Option(help="course file (default: the built-in course)")] = None,
+) -> None:
+    """Run the simulated RoboMagellan course with every service as its own process."""
+    missing = [name for name in SIM_STACK if name not in catalog.available()]
+    if missing:
+        errors.print(
+            "[red]magellan sim needs the services "
+            f"{', '.join(SIM_STACK)}; this checkout does not have {', '.join(missing)} yet.[/red]\n"
+            "See `magellan services` and the open issues."
+        )
+        raise typer.Exit(2)
+    errors.print("[red]every service is present, but the launcher of the simulated run is not built yet.[/red]")
+    raise typer.Exit(2)
+
+
+@app.command()
+def router(
+    listen: Annotated[list[str] | None, typer.Option("--listen", "-l", help="endpoint(s) to listen on")] = None,
+    mode: Annotated[str, typer.Option(help="router (default) or peer")] = "router",
+) -> None:
+    """Hold a Zenoh meeting point (a router, no zenohd needed) until Ctrl-C."""
+    if mode not in ("router", "peer"):
+        errors.print(f"[red]--mode must be router or peer, not {mode!r}[/red]")
+        raise typer.Exit(2)
+    endpoints = listen or [DEFAULT_LOCATOR]
+    try:
+        settings = ZenohSettings(mode=ZenohMode(mode), listen=endpoints, connect=[])
+        session = open_session(settings)
+    except (ValueError, zenoh.ZError) as error:
+        errors.print(f"[red]cannot open the {mode}: {error}[/red]")
+        raise typer.Exit(3) from None
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    console.print(f"zenoh {mode} {session.zid()} listening on {', '.join(endpoints)}; Ctrl-C stops it")
+    stop.wait()
+    session.close()
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app()

@@ -1,0 +1,67 @@
+"""Calling other services: actions and registry queries over a Zenoh session."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import zenoh
+from pydantic import BaseModel
+
+from schemas import keys
+from schemas.messages import ActionErrorCode, ActionReply, ActionRequest, RegistryReply
+from services.common.codec import DecodeError, decode, encode
+from services.common.errors import ActionFailed, ActionUnavailable
+
+
+class ServiceClient:
+    """Requests actions and registries of the services of one robot."""
+
+    def __init__(self, session: zenoh.Session, *, robot: str = keys.DEFAULT_ROBOT, caller: str = "client") -> None:
+        self.session, self.robot, self.caller = session, robot, caller
+
+    def _first_reply(self, selector: str, payload: bytes | None, timeout_s: float) -> tuple[bytes, bool]:
+        replies = self.session.get(
+            selector, payload=payload, timeout=timeout_s, encoding=zenoh.Encoding.APPLICATION_JSON if payload else None
+        )
+        for reply in replies:
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes(), True
+            if reply.err is not None:
+                return reply.err.payload.to_bytes(), False
+        raise ActionUnavailable(f"no reply on {selector} within {timeout_s} s")
+
+    def call(
+        self, service: str, action: str, params: BaseModel | dict[str, Any] | None = None, *, timeout_s: float = 2.0
+    ) -> ActionReply:
+        """Run ``service``'s ``action``; the reply on success, ``ActionFailed`` or ``ActionUnavailable`` else."""
+        values = params.model_dump(mode="json") if isinstance(params, BaseModel) else dict(params or {})
+        request = ActionRequest(params=values, caller=self.caller)
+        selector = keys.ACTION.key(robot=self.robot, service=service, name=action)
+        raw, ok = self._first_reply(selector, encode(request), timeout_s)
+        try:
+            reply = decode(raw, ActionReply)
+        except DecodeError as error:
+            reply = ActionReply(
+                service=service,
+                action=action,
+                ok=False,
+                code=ActionErrorCode.FAILED.value,
+                message=f"unreadable reply: {error}",
+            )
+        if not ok or not reply.ok:
+            raise ActionFailed(reply)
+        return reply
+
+    def registry(self, service: str, *, timeout_s: float = 2.0) -> RegistryReply:
+        """The registry of ``service``; ``ActionUnavailable`` if it does not answer."""
+        raw, _ok = self._first_reply(keys.REGISTRY.key(robot=self.robot, service=service), None, timeout_s)
+        return decode(raw, RegistryReply)
+
+    def alive(self, *, timeout_s: float = 1.0) -> set[str]:
+        """Names of the services whose liveliness token is held now."""
+        pattern = keys.ALIVE.pattern(robot=self.robot)
+        names = set()
+        for reply in self.session.liveliness().get(pattern, timeout=timeout_s):
+            if reply.ok is not None:
+                names.add(str(reply.ok.key_expr).split("/")[-2])
+        return names

@@ -1,0 +1,114 @@
+"""Entry point shared by every service: flags, settings, logging, node, run.
+
+``python -m services.<name>`` and ``magellan run <name>`` both end here.
+The flags follow the zenoh-python examples (``--mode``, ``--connect``,
+``--listen``, ``--config``) plus ``--settings FILE`` and ``--set key=value``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, TypeVar
+
+import zenoh
+
+from services.common.clock import SimClock
+from services.common.node import Node
+from services.common.settings import CommonSettings, SettingsError, load_settings, merge, parse_assignment
+
+S = TypeVar("S", bound=CommonSettings)
+log = logging.getLogger(__name__)
+
+
+def add_common_flags(parser: argparse.ArgumentParser) -> None:
+    """Add the flags every Magellan process understands."""
+    parser.add_argument("--settings", type=Path, help="TOML settings file (or $MAGELLAN_SETTINGS)")
+    parser.add_argument(
+        "--set",
+        dest="assignments",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one setting, e.g. --set zenoh.mode=client (repeatable)",
+    )
+    parser.add_argument("--robot", help="robot name in every key (default bruce)")
+    parser.add_argument("--mode", choices=["peer", "client", "router"], help="Zenoh session mode")
+    parser.add_argument("--connect", "-e", action="append", metavar="ENDPOINT", help="Zenoh endpoint to connect to")
+    parser.add_argument("--listen", "-l", action="append", metavar="ENDPOINT", help="Zenoh endpoint to listen on")
+    parser.add_argument("--config", type=Path, help="Zenoh json5 config file")
+    parser.add_argument("--clock", choices=["wall", "sim"], help="follow the wall clock or sim/clock")
+    parser.add_argument("--log-level", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+
+
+def overrides_from(args: argparse.Namespace) -> dict[str, Any]:
+    """The settings overrides that the parsed common flags ask for."""
+    values: dict[str, Any] = {}
+    for text in args.assignments:
+        values = merge(values, parse_assignment(text))
+    zenoh_values = {
+        name: value
+        for name, value in (
+            ("mode", args.mode),
+            ("connect", args.connect),
+            ("listen", args.listen),
+            ("config_file", args.config),
+        )
+        if value is not None
+    }
+    if zenoh_values:
+        values = merge(values, {"zenoh": zenoh_values})
+    if args.robot:
+        values["robot"] = args.robot
+    if args.clock:
+        values = merge(values, {"clock": {"source": args.clock}})
+    if args.log_level:
+        values = merge(values, {"log": {"level": args.log_level}})
+    return values
+
+
+def configure_logging(name: str, level: str) -> None:
+    """One line per record, prefixed by the service name."""
+    logging.basicConfig(
+        level=level,
+        format=f"%(asctime)s %(levelname)-7s {name}: %(message)s",
+        stream=sys.stderr,
+        force=True,
+    )
+
+
+def service_main(
+    name: str,
+    settings_cls: type[S],
+    build: Callable[[Node, S], None],
+    argv: Sequence[str] | None = None,
+    *,
+    description: str = "",
+) -> int:
+    """Parse flags, load settings, open the node, let ``build`` declare the service, run it.
+
+    Exit codes: 0 after a clean stop, 2 for bad settings, 3 if Zenoh cannot open.
+    """
+    parser = argparse.ArgumentParser(prog=f"magellan run {name}", description=description)
+    add_common_flags(parser)
+    args = parser.parse_args(argv)
+    try:
+        settings = load_settings(settings_cls, service=name, file=args.settings, overrides=overrides_from(args))
+    except SettingsError as error:
+        print(f"{name}: {error}", file=sys.stderr)
+        return 2
+    configure_logging(name, settings.log.level)
+    zenoh.init_log_from_env_or("error")
+    try:
+        node = Node(name, settings)
+    except zenoh.ZError as error:
+        log.error("cannot open the Zenoh session: %s", error)
+        return 3
+    with node:
+        build(node, settings)
+        if isinstance(node.clock, SimClock):
+            log.info("following sim/clock")
+        return node.run()

@@ -1,0 +1,16 @@
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import pytest
+
+from tests.integration.harness import Hub
+
+
+@pytest.fixture
+def hub(tmp_path) -> Iterator[Hub]:
+    hub = Hub(tmp_path)
+    try:
+        yield hub
+    finally:
+        hub.close()

@@ -1,0 +1,145 @@
+"""Real processes on a real Zenoh session: a hub the test holds, services it starts and stops by pid.
+
+Every wait is bounded; every process started here is ended here (SIGINT,
+then SIGKILL after a grace period), whatever the test's outcome.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from services.common.client import ServiceClient
+from services.common.session import open_session
+from services.common.settings import ZenohSettings
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def free_port() -> int:
+    """A TCP port on loopback that was free a moment ago."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port: int = sock.getsockname()[1]
+        return port
+
+
+def wait_for(predicate: Callable[[], Any], *, timeout_s: float, what: str, period_s: float = 0.05) -> Any:
+    """Poll ``predicate`` until it returns something truthy; AssertionError after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(period_s)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+@dataclass
+class Service:
+    """A service process started by a test."""
+
+    name: str
+    process: subprocess.Popen[bytes]
+    log_path: Path
+
+    def log(self) -> str:
+        """What the process wrote to stderr so far."""
+        return self.log_path.read_text(errors="replace")
+
+    def stop(self, sig: signal.Signals = signal.SIGINT, *, grace_s: float = 5.0) -> tuple[int, float]:
+        """Send ``sig``; return (exit code, seconds to exit). SIGKILL after ``grace_s``."""
+        start = time.monotonic()
+        if self.process.poll() is None:
+            self.process.send_signal(sig)
+        try:
+            code = self.process.wait(timeout=grace_s)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            code = self.process.wait(timeout=5)
+        return code, time.monotonic() - start
+
+
+@dataclass
+class Hub:
+    """The test's own Zenoh session, listening on a free loopback port that services connect to."""
+
+    tmp: Path
+    port: int = field(default_factory=free_port)
+    robot: str = "bruce"
+    services: list[Service] = field(default_factory=list)
+    session: zenoh.Session = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.session = open_session(ZenohSettings(listen=[self.endpoint], connect=[]))
+        self.client = ServiceClient(self.session, robot=self.robot, caller="test")
+
+    @property
+    def endpoint(self) -> str:
+        """The hub's locator."""
+        return f"tcp/127.0.0.1:{self.port}"
+
+    def start(self, module: str, *args: str, name: str | None = None, env: dict[str, str] | None = None) -> Service:
+        """Start ``python -m module`` connected to the hub."""
+        name = name or module.rsplit(".", 1)[-1]
+        log_path = self.tmp / f"{name}-{len(self.services)}.log"
+        environ = {k: v for k, v in os.environ.items() if not k.startswith("MAGELLAN_")}
+        environ.update(env or {})
+        with log_path.open("wb") as log:
+            process = subprocess.Popen(
+                [sys.executable, "-m", module, "--connect", self.endpoint, "--robot", self.robot, *args],
+                cwd=ROOT,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                env=environ,
+            )
+        service = Service(name, process, log_path)
+        self.services.append(service)
+        return service
+
+    def wait_alive(self, name: str, *, timeout_s: float = 15.0) -> None:
+        """Wait for ``name``'s liveliness token."""
+        wait_for(lambda: name in self.client.alive(timeout_s=0.5), timeout_s=timeout_s, what=f"{name} alive")
+
+    @contextlib.contextmanager
+    def collect(self, expression: str) -> Iterator[list[tuple[str, bytes]]]:
+        """Record (key, payload) of every sample on ``expression`` while the block runs."""
+        seen: list[tuple[str, bytes]] = []
+        lock = threading.Lock()
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            with lock:
+                seen.append((str(sample.key_expr), sample.payload.to_bytes()))
+
+        subscriber = self.session.declare_subscriber(expression, on_sample)
+        try:
+            yield seen
+        finally:
+            subscriber.undeclare()
+
+    def close(self) -> None:
+        """Stop every service still running, then close the session."""
+        for service in self.services:
+            service.stop(grace_s=3.0)
+        self.session.close()
+
+
+def last_json(samples: list[tuple[str, bytes]]) -> dict[str, Any] | None:
+    """The newest sample's payload as JSON, or None."""
+    if not samples:
+        return None
+    value: dict[str, Any] = json.loads(samples[-1][1])
+    return value

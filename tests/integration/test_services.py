@@ -1,0 +1,29 @@
+"""Every service of the stack that exists starts, answers its registry, holds its token, stops on SIGINT.
+
+The list grows by itself: a service joins as soon as ``services/<name>/node.py``
+exists. The runtime probe runs the same checks, so the test is never empty.
+"""
+
+from __future__ import annotations
+
+import signal
+
+import pytest
+
+from services import catalog
+from tests.integration.harness import Hub
+
+CASES = [(name, f"services.{name}") for name in catalog.available()] + [("probe", "tests.integration.probe_service")]
+
+
+@pytest.mark.parametrize(("name", "module"), CASES, ids=[name for name, _ in CASES])
+def test_service_starts_answers_and_stops(hub: Hub, name: str, module: str) -> None:
+    service = hub.start(module, name=name)
+    hub.wait_alive(name, timeout_s=30)
+    registry = hub.client.registry(name, timeout_s=5)
+    assert registry.service == name
+    assert len({entry.name for entry in registry.actions}) == len(registry.actions)
+    code, seconds = service.stop(signal.SIGINT)
+    print(f"{name}: SIGINT to exit {seconds:.3f} s")
+    assert code == 0, service.log()
+    assert "Traceback" not in service.log()

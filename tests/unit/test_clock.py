@@ -1,0 +1,92 @@
+"""Clocks and timers: simulation time drives timers deterministically."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from services.common.clock import NS_PER_S, SimClock, TimerSet, WallClock
+
+
+def test_sim_clock_only_moves_forward() -> None:
+    clock = SimClock()
+    assert (clock.started, clock.now_ns()) == (False, 0)
+    clock.advance(5 * NS_PER_S)
+    clock.advance(3 * NS_PER_S)
+    assert clock.started and clock.now_ns() == 5 * NS_PER_S
+    assert clock.backwards == 1
+
+
+def test_sim_clock_wait_until_returns_when_time_arrives() -> None:
+    clock, stop = SimClock(), threading.Event()
+    reached: list[bool] = []
+    waiter = threading.Thread(target=lambda: reached.append(clock.wait_until(2 * NS_PER_S, stop)))
+    waiter.start()
+    clock.advance(1 * NS_PER_S)
+    time.sleep(0.05)
+    assert reached == []
+    clock.advance(2 * NS_PER_S)
+    waiter.join(timeout=2)
+    assert reached == [True]
+
+
+def test_sim_clock_wait_stops_on_stop_event() -> None:
+    clock, stop = SimClock(), threading.Event()
+    stop.set()
+    assert clock.wait_until(10 * NS_PER_S, stop) is False
+
+
+def test_timers_follow_sim_time_and_skip_missed_ticks() -> None:
+    clock, stop = SimClock(), threading.Event()
+    clock.advance(0)
+    timers = TimerSet(clock)
+    fast: list[int] = []
+    slow: list[int] = []
+    timers.add(0.1, fast.append, name="fast")
+    timers.add(0.25, slow.append, name="slow")
+    runner = threading.Thread(target=timers.run, args=(stop,))
+    runner.start()
+    for step in range(1, 11):  # 1 s of sim time in 0.1 s steps
+        clock.advance(step * NS_PER_S // 10)
+        deadline = time.monotonic() + 2
+        while len(fast) < step and time.monotonic() < deadline:
+            time.sleep(0.001)
+    clock.advance(3 * NS_PER_S)  # a jump of 2 s: missed ticks are skipped, not burst
+    time.sleep(0.1)
+    stop.set()
+    clock.notify()
+    runner.join(timeout=2)
+    assert fast[:10] == [step * NS_PER_S // 10 for step in range(1, 11)]
+    assert len(fast) == 11
+    assert timers.timers[0].overruns == 19
+    # a tick reports the clock time at which it fired: deadlines 0.25, 0.5, 0.75, 1.0 s fall at 0.3, 0.5, 0.8, 1.0 s
+    assert slow[:4] == [3 * NS_PER_S // 10, 5 * NS_PER_S // 10, 8 * NS_PER_S // 10, NS_PER_S]
+
+
+def test_a_failing_timer_is_counted_and_the_others_go_on() -> None:
+    clock, stop = SimClock(), threading.Event()
+    clock.advance(0)
+    timers = TimerSet(clock)
+    good: list[int] = []
+
+    def bad(_now: int) -> None:
+        raise RuntimeError("boom")
+
+    timers.add(0.1, bad, name="bad")
+    timers.add(0.1, good.append, name="good")
+    runner = threading.Thread(target=timers.run, args=(stop,))
+    runner.start()
+    for step in range(1, 4):
+        clock.advance(step * NS_PER_S // 10)
+        time.sleep(0.02)
+    stop.set()
+    clock.notify()
+    runner.join(timeout=2)
+    assert timers.errors == 3 and len(good) == 3
+
+
+def test_wall_clock_waits_in_wall_time() -> None:
+    clock, stop = WallClock(), threading.Event()
+    start = clock.now_ns()
+    assert clock.wait_until(start + NS_PER_S // 20, stop)
+    assert clock.now_ns() - start >= NS_PER_S // 20

@@ -1,0 +1,24 @@
+"""The documents say what the code does: the key table in docs/architecture.md is the registry's."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from services import keytable
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_architecture_key_table_is_generated_from_the_registry() -> None:
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    begin, end = "<!-- keys:begin -->\n", "<!-- keys:end -->"
+    table = text[text.index(begin) + len(begin) : text.index(end)]
+    assert table == keytable.markdown(), "regenerate with `magellan keys --markdown`"
+
+
+def test_readme_quick_start_has_the_two_commands() -> None:
+    text = (ROOT / "README.md").read_text()
+    section = text[text.index("## Quick start") :].split("\n## ", 1)[0]
+    commands = [line.strip() for line in section.splitlines() if line.startswith("make ")]
+    assert commands == ["make sim", "make test"]
+    assert "make test" in (ROOT / ".ci" / "run").read_text()
