@@ -11,6 +11,7 @@ test: .venv/.magellan-lock
 
 bench: .venv/.magellan-lock
 	$(VENV)/python tests/bench/bench_runtime.py $(ARGS)
+	$(VENV)/python tests/bench/bench_simulator.py $(ARGS)
 
 lint: .venv/.magellan-lock
 	$(VENV)/ruff check . && $(VENV)/ruff format --check . && $(VENV)/mypy .

@@ -12,7 +12,7 @@ import re
 import tomllib
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated, Literal, Self, TypeVar
+from typing import Annotated, ClassVar, Literal, Self, TypeVar
 
 from pydantic import Field, ValidationError, model_validator
 
@@ -202,21 +202,33 @@ class StartPose(Model):
     yaw_rad: float = Field(default=0.0, ge=-7.0, le=7.0)
 
 
+Rgb = tuple[
+    Annotated[int, Field(ge=0, le=255)], Annotated[int, Field(ge=0, le=255)], Annotated[int, Field(ge=0, le=255)]
+]
+
+
 class CircleObstacle(Model):
-    """An obstacle that is not on the map: a circle in the ENU frame (a tree, a bin)."""
+    """An obstacle that is not on the map: a circle in the ENU frame (a tree, a bin).
+
+    Give it an orange ``colour_rgb`` to make it a distractor for the camera.
+    """
 
     kind: Literal["circle"] = "circle"
     name: Name
     centre: Point2
     radius_m: float = Field(gt=0.0, le=100.0)
+    height_m: float = Field(default=1.0, gt=0.0, le=50.0)
+    colour_rgb: Rgb = (96, 84, 70)
 
 
 class PolygonObstacle(Model):
-    """An obstacle that is not on the map: a convex or concave polygon in the ENU frame."""
+    """An obstacle that is not on the map: a polygon in the ENU frame (a parked car, a bench)."""
 
     kind: Literal["polygon"] = "polygon"
     name: Name
     vertices: list[Point2] = Field(min_length=3, max_length=256)
+    height_m: float = Field(default=1.0, gt=0.0, le=50.0)
+    colour_rgb: Rgb = (110, 110, 120)
 
 
 class TerrainPatch(Model):
@@ -228,8 +240,23 @@ class TerrainPatch(Model):
     slip: float = Field(default=0.0, ge=0.0, lt=1.0, description="Fraction of wheel speed lost to slip.")
 
 
+class GpsOutage(Model):
+    """A scripted GPS dropout (a tunnel of trees), in seconds of run time."""
+
+    start_s: NonNegative
+    duration_s: float = Field(gt=0.0, le=3600.0)
+
+
+class GpsJump(Model):
+    """A scripted multipath jump: fixes offset by ``offset`` for ``duration_s``."""
+
+    start_s: NonNegative
+    duration_s: float = Field(gt=0.0, le=3600.0)
+    offset: Point2
+
+
 class Noise(Model):
-    """Sensor noise of the simulated course; the simulator documents each figure's use."""
+    """Sensor noise of the simulated course; services/simulator/README.md documents each figure's use."""
 
     gps_sigma_m: NonNegative = 2.0
     gps_rate_hz: float = Field(default=5.0, ge=1.0, le=10.0)
@@ -243,10 +270,16 @@ class Noise(Model):
     mag_sigma_t: NonNegative = 2e-7
     sonar_sigma_m: NonNegative = 0.02
     camera_noise_sigma: NonNegative = 3.0
+    imu_vibration_mps2: NonNegative = 0.3
+    gyro_bias_rps: NonNegative = 0.002
+    gps_outages: list[GpsOutage] = Field(default_factory=list, max_length=64)
+    gps_jumps: list[GpsJump] = Field(default_factory=list, max_length=64)
 
 
 class Course(Model):
     """A simulated RoboMagellan course: map, mission, hidden obstacles, terrain, noise."""
+
+    schema_version: ClassVar[int] = 2
 
     name: Name
     description: str = Field(default="", max_length=2048)
@@ -260,6 +293,7 @@ class Course(Model):
     terrain: list[TerrainPatch] = Field(default_factory=list, max_length=256)
     noise: Noise = Field(default_factory=Noise)
     lighting: Literal["day", "dusk", "night"] = "day"
+    magnetic_declination_deg: float = Field(default=0.0, ge=-180.0, le=180.0, description="East positive.")
     time_limit_s: float = Field(default=600.0, gt=0.0, le=3600.0)
 
 

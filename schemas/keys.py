@@ -30,6 +30,7 @@ from schemas.messages import (
     Health,
     Imu,
     PoseWithCovariance,
+    RefereeReport,
     RegistryReply,
     Route,
     SonarScan,
@@ -226,6 +227,17 @@ GROUND_TRUTH = _topic(
     sim_only=True,
 )
 
+REFEREE = _topic(
+    "sim/referee",
+    RefereeReport,
+    "simulator",
+    ("referee",),
+    2.0,
+    "The referee's score of the run: cones touched, time, collisions.",
+    sim_only=True,
+    lossless=True,
+)
+
 HEALTH = KeySpec(
     f"{ROOT}/{{robot}}/{{service}}/health",
     Health,
@@ -292,6 +304,7 @@ REGISTRY_KEYS: tuple[KeySpec, ...] = (
     FSM_TRANSITION,
     SIM_CLOCK,
     GROUND_TRUTH,
+    REFEREE,
     HEALTH,
     CONDITION,
     ACTION,

@@ -342,6 +342,35 @@ class GroundTruth(Message):
     cones_touched: list[Name] = Field(default_factory=list, max_length=64)
 
 
+class ConeResult(Model):
+    """How the run went for one cone."""
+
+    name: Name
+    role: Literal["destination", "bonus"]
+    multiplier: float | None = Field(default=None, ge=0.1, le=0.9)
+    touched: bool = False
+    touched_at_s: NonNegative | None = None
+    knocked: bool = False
+
+
+class RefereeReport(Message):
+    """The referee's view of the run by the RoboMagellan rule (simulation only).
+
+    score_s = time to touch the destination x the product of the multipliers
+    of the bonus cones touched before it; lowest wins; None until the
+    destination is touched.
+    """
+
+    running: bool
+    elapsed_s: NonNegative
+    cones: list[ConeResult] = Field(max_length=64)
+    destination_touched: bool
+    score_s: NonNegative | None = None
+    collisions: int = Field(default=0, ge=0)
+    collided_with: list[Name] = Field(default_factory=list, max_length=256)
+    distance_m: NonNegative = 0.0
+
+
 __all__ = [
     "FRAME_BASE",
     "ActionErrorCode",
@@ -352,6 +381,7 @@ __all__ = [
     "CameraFrameHeader",
     "Clock",
     "ConditionEvent",
+    "ConeResult",
     "EStop",
     "EstimateStatus",
     "FilterKind",
@@ -364,6 +394,7 @@ __all__ = [
     "HealthStatus",
     "Imu",
     "PoseWithCovariance",
+    "RefereeReport",
     "RegistryEntry",
     "RegistryReply",
     "Route",

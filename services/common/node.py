@@ -175,12 +175,13 @@ class Node:
         self._status = HealthStatus.OK
         self._action_queue: queue.Queue[zenoh.Query | None] = queue.Queue(maxsize=64)
         self._threads: list[threading.Thread] = []
+        self._workers: list[tuple[str, Callable[[threading.Event], None]]] = []
         self._header_seq = 0
         self._health = self.publisher(keys.HEALTH, service=name)
         self._declared.append(
             self.session.declare_queryable(keys.REGISTRY.key(robot=self.robot, service=name), self._on_registry_query)
         )
-        self._token = self.session.liveliness().declare_token(keys.ALIVE.key(robot=self.robot, service=name))
+        self._token: zenoh.LivelinessToken | None = None
         if isinstance(self.clock, SimClock):
             self.subscribe(keys.SIM_CLOCK, self._advance_sim)
         self._health_timers.add(settings.health_period_s, self._publish_health, name="health")
@@ -402,6 +403,26 @@ class Node:
         """Call ``callback(now_ns)`` every ``period_s`` of the node's clock (sim time in simulation)."""
         self.timers.add(period_s, callback, name=name)
 
+    def worker(self, target: Callable[[threading.Event], None], *, name: str) -> None:
+        """Run ``target(stop_event)`` on its own thread from ``run()`` until the node stops.
+
+        For a service's own loop (the simulator's physics, a serial reader).
+        If the target raises, the error is logged and counted and the node stops.
+        """
+        self._workers.append((name, target))
+
+    def _guarded(self, name: str, target: Callable[[threading.Event], None]) -> Callable[[], None]:
+        def body() -> None:
+            try:
+                target(self.stop_event)
+            except Exception as error:
+                self.counters.add(f"errors.worker.{name}")
+                self._last_error = f"worker {name}: {error!r}"
+                log.exception("worker %s failed; stopping", name)
+                self.stop()
+
+        return body
+
     def stop(self) -> None:
         """Ask ``run()`` to return."""
         self.stop_event.set()
@@ -425,6 +446,10 @@ class Node:
             signal.signal(signal.SIGTERM, handle)
         self._start_thread(self._serve_actions, "actions")
         self._start_thread(lambda: self._health_timers.run(self.stop_event), "health")
+        for name, target in self._workers:
+            self._start_thread(self._guarded(name, target), name)
+        # Alive means ready: everything is declared and the loops run.
+        self._token = self.session.liveliness().declare_token(keys.ALIVE.key(robot=self.robot, service=self.name))
         log.info("running (robot %s, clock %s)", self.robot, self.settings.clock.source)
         self.timers.run(self.stop_event)
         return 0
@@ -442,7 +467,8 @@ class Node:
         if self.session.is_closed():
             return
         try:
-            self._token.undeclare()
+            if self._token is not None:
+                self._token.undeclare()
             for item in reversed(self._declared):
                 item.undeclare()
         except zenoh.ZError as error:

@@ -11,11 +11,13 @@ import argparse
 import logging
 import sys
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
 import zenoh
 
+from schemas.files import FileError
 from services.common.clock import SimClock
 from services.common.node import Node
 from services.common.settings import CommonSettings, SettingsError, load_settings, merge, parse_assignment
@@ -80,6 +82,15 @@ def configure_logging(name: str, level: str) -> None:
     )
 
 
+@dataclass(frozen=True)
+class Flag:
+    """A service's own flag: a shortcut for ``--set <path>=<value>``."""
+
+    path: str
+    type: Callable[[str], Any]
+    help: str
+
+
 def service_main(
     name: str,
     settings_cls: type[S],
@@ -87,16 +98,26 @@ def service_main(
     argv: Sequence[str] | None = None,
     *,
     description: str = "",
+    flags: dict[str, Flag] | None = None,
 ) -> int:
     """Parse flags, load settings, open the node, let ``build`` declare the service, run it.
 
-    Exit codes: 0 after a clean stop, 2 for bad settings, 3 if Zenoh cannot open.
+    ``build`` refuses a bad input file by raising ``FileError``. Exit codes: 0
+    after a clean stop, 2 for bad settings or input files, 3 if Zenoh cannot open.
     """
     parser = argparse.ArgumentParser(prog=f"magellan run {name}", description=description)
     add_common_flags(parser)
+    own = flags or {}
+    for flag, spec in own.items():
+        parser.add_argument(flag, dest=f"own_{flag.lstrip('-').replace('-', '_')}", type=spec.type, help=spec.help)
     args = parser.parse_args(argv)
+    overrides = overrides_from(args)
+    for flag, spec in own.items():
+        value = getattr(args, f"own_{flag.lstrip('-').replace('-', '_')}")
+        if value is not None:
+            overrides = merge(overrides, _nested(spec.path, value))
     try:
-        settings = load_settings(settings_cls, service=name, file=args.settings, overrides=overrides_from(args))
+        settings = load_settings(settings_cls, service=name, file=args.settings, overrides=overrides)
     except SettingsError as error:
         print(f"{name}: {error}", file=sys.stderr)
         return 2
@@ -108,7 +129,21 @@ def service_main(
         log.error("cannot open the Zenoh session: %s", error)
         return 3
     with node:
-        build(node, settings)
+        try:
+            build(node, settings)
+        except FileError as error:
+            log.error("%s", error)
+            return 2
         if isinstance(node.clock, SimClock):
             log.info("following sim/clock")
         return node.run()
+
+
+def _nested(path: str, value: Any) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    cursor = out
+    parts = path.split(".")
+    for part in parts[:-1]:
+        cursor = cursor.setdefault(part, {})
+    cursor[parts[-1]] = value
+    return out

@@ -128,6 +128,21 @@ EXAMPLES: dict[type[Model], Model] = {
         collisions=0,
         cones_touched=["c1"],
     ),
+    messages.ConeResult: messages.ConeResult(name="c1", role="bonus", multiplier=0.5, touched=True, touched_at_s=42.0),
+    messages.RefereeReport: messages.RefereeReport(
+        header=H,
+        running=False,
+        elapsed_s=80.0,
+        cones=[
+            messages.ConeResult(name="c1", role="bonus", multiplier=0.5, touched=True, touched_at_s=42.0),
+            messages.ConeResult(name="goal", role="destination", touched=True, touched_at_s=80.0),
+        ],
+        destination_touched=True,
+        score_s=40.0,
+        collisions=1,
+        collided_with=["bin"],
+        distance_m=95.5,
+    ),
     files.MapGeoreference: files.MapGeoreference(image="field.png", origin=ORIGIN, metres_per_pixel=0.25),
     files.Mission: files.Mission(start=ORIGIN, cones=CONES),
     files.MissionDdm: files.MissionDdm(

@@ -31,6 +31,7 @@ def test_keys_prints_the_table() -> None:
 
 
 def test_schemas_export_writes_the_committed_schemas(tmp_path) -> None:
+    (tmp_path / "versions.json").write_text((SCHEMA_DIR / "versions.json").read_text())  # the version history
     done = magellan("schemas", "export", str(tmp_path))
     assert done.returncode == 0, done.stderr
     written = sorted(path.name for path in tmp_path.iterdir())

@@ -1,0 +1,267 @@
+"""The simulation loop as a pure core: course in, sensor messages out, time passed in steps.
+
+``Simulation.step()`` advances physics and control by ``physics_dt_s`` and
+returns the messages due at that instant, on the gateway's keys and rates.
+Inputs (wheel-speed setpoints, e-stop, button presses) are method calls.
+Nothing here touches Zenoh or the wall clock, so the same course, seed and
+command sequence give the same trajectory (tests/unit/test_simulator.py).
+
+Per step: the executive level's speed controller (MRAC behind the watchdog
+and e-stop, ``services/executive``) turns setpoints into voltages; each
+side's Eq. 14 plant turns voltage into wheel speed (the terrain's
+``friction`` scales the plant's pole, a rolling-resistance model of ours);
+Eq. 2 turns wheel speeds, less the terrain's ``slip``, into body velocity;
+pymunk moves the rover and reports contacts; the referee keeps score.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from schemas import keys
+from schemas.base import Header, Vector3
+from schemas.files import Course, load_file
+from schemas.keys import KeySpec
+from schemas.messages import Bumper, Buttons, Clock, GroundTruth
+from services.common.geomap import GeoMap, load_map
+from services.executive.controller import ExecutiveParams, SpeedController
+from services.executive.mrac import MracParams, PlantParams, body_velocity
+from services.simulator.camera import Camera
+from services.simulator.referee import Referee
+from services.simulator.sensors import EncoderModel, GpsModel, ImuModel, sonar_layout, sonar_scan
+from services.simulator.settings import SimulatorTable
+from services.simulator.world import World
+
+NS_PER_S = 1_000_000_000
+BUTTON_HOLD_S = 0.5
+"""A pressed button reads pressed for this long."""
+
+
+@dataclass(frozen=True)
+class Output:
+    """One message due now: the key's spec and the model (camera: header model plus JPEG bytes)."""
+
+    spec: KeySpec
+    message: Any
+    jpeg: bytes | None = None
+
+
+def load_course(path: Path | str) -> tuple[Course, GeoMap]:
+    """The course file and its map; ``FileError`` with file and line if either is bad."""
+    path = Path(path)
+    course = load_file(path, Course)
+    return course, load_map(path.parent / course.map, course.origin)
+
+
+class Simulation:
+    """One simulated run of a course."""
+
+    def __init__(self, settings: SimulatorTable, course: Course, geomap: GeoMap, *, camera: bool | None = None) -> None:
+        self.settings, self.course = settings, course
+        robot = settings.robot
+        self.dt = settings.physics_dt_s
+        self.step_ns = round(self.dt * NS_PER_S)
+        self.t_ns = 0
+        self.steps = 0
+        seeds = np.random.SeedSequence(settings.seed).spawn(5)
+        rng_gps, rng_imu, rng_sonar, rng_camera, _spare = (np.random.default_rng(s) for s in seeds)
+        self.world = World(course, geomap, robot)
+        self.plants = (PlantParams(robot.left.h, robot.left.a), PlantParams(robot.right.h, robot.right.a))
+        nominal = PlantParams(12.0, 4.0)
+        self.controller = SpeedController.create(
+            ExecutiveParams(watchdog_timeout_s=settings.watchdog_timeout_s),
+            MracParams.for_plant(nominal, gamma=0.02),
+            MracParams.for_plant(nominal, gamma=0.02),
+        )
+        self.phi = [0.0, 0.0]  # true wheel speeds (left, right), rad/s
+        self.voltage = (0.0, 0.0)
+        self.v_mps = 0.0
+        self.omega_rps = 0.0
+        self.gps = GpsModel(course.noise, course.origin, rng_gps)
+        self.imu = ImuModel(course.noise, math.radians(course.magnetic_declination_deg), rng_imu)
+        self.encoders = EncoderModel(robot.encoder_ticks_per_rev)
+        self.sonar_rng = rng_sonar
+        self.mounts = sonar_layout(robot.length_m, robot.width_m)
+        self.referee = Referee(course.mission, settings.knock_speed_mps)
+        self.buttons_until = {"start": -1.0, "stop": -1.0}
+        use_camera = settings.camera if camera is None else camera
+        self.camera = (
+            Camera(
+                self.world,
+                width_px=robot.camera_width_px,
+                height_px=robot.camera_height_px,
+                fx_px=robot.camera_fx_px,
+                mount_height_m=robot.camera_height_m,
+                lighting=course.lighting,
+                noise_sigma=course.noise.camera_noise_sigma,
+                jpeg_quality=robot.jpeg_quality,
+                rng=rng_camera,
+            )
+            if use_camera
+            else None
+        )
+        rates = settings.rates
+        self.every = {
+            "clock": self._period(rates.clock_hz),
+            "imu": self._period(rates.imu_hz),
+            "wheels": self._period(rates.wheels_hz),
+            "sonar": self._period(rates.sonar_hz),
+            "bumper": self._period(rates.bumper_hz),
+            "buttons": self._period(rates.buttons_hz),
+            "camera": self._period(rates.camera_hz),
+            "truth": self._period(rates.ground_truth_hz),
+            "referee": self._period(rates.referee_hz),
+            "gps": self._period(course.noise.gps_rate_hz),
+        }
+
+    def _period(self, rate_hz: float) -> int:
+        return max(1, round(1.0 / (rate_hz * self.dt)))
+
+    @property
+    def t_s(self) -> float:
+        """Simulated time, s."""
+        return self.t_ns / NS_PER_S
+
+    # ------------------------------------------------------------------ inputs
+
+    def command(self, left_rps: float, right_rps: float) -> None:
+        """Wheel-speed setpoints arrived (``actuators/wheel_speeds``)."""
+        self.controller.command(self.t_ns, left_rps, right_rps)
+
+    def set_estop(self, engaged: bool) -> None:
+        """The e-stop key."""
+        self.controller.set_estop(engaged)
+
+    def press(self, button: str) -> None:
+        """Press the start or stop button; the start button also starts the referee's clock."""
+        if button not in self.buttons_until:
+            raise ValueError(f"no button {button!r}; there are {', '.join(self.buttons_until)}")
+        self.buttons_until[button] = self.t_s + BUTTON_HOLD_S
+        if button == "start":
+            self.referee.start(self.t_s)
+
+    # ------------------------------------------------------------------ stepping
+
+    def step(self) -> list[Output]:
+        """Advance one physics step; the messages due at the new time."""
+        dt = self.dt
+        (left, right) = self.voltage = self.controller.update(self.t_ns, self.phi[0], self.phi[1], dt)
+        x0, y0, _ = self.world.pose()
+        friction, slip = self.world.terrain_at(x0, y0)
+        for side, u in ((0, left), (1, right)):
+            plant = self.plants[side]
+            loaded = PlantParams(plant.h, plant.a * friction) if friction != 1.0 else plant
+            self.phi[side] = loaded.step(self.phi[side], u, dt)
+        self.encoders.integrate(self.phi[0], self.phi[1], dt)
+        robot = self.settings.robot
+        v, omega = body_velocity(
+            self.phi[1] * (1 - slip),
+            self.phi[0] * (1 - slip),
+            wheel_radius_m=robot.wheel_radius_m,
+            half_track_m=robot.half_track_m,
+        )  # Eq. 2
+        accel = (v - self.v_mps) / dt
+        contacts = self.world.step(v, omega, dt)
+        x1, y1, yaw1 = self.world.pose()
+        vel = self.world.body.velocity
+        self.v_mps = float(vel.x * math.cos(yaw1) + vel.y * math.sin(yaw1))
+        self.omega_rps = float(self.world.body.angular_velocity)
+        self.t_ns += self.step_ns
+        self.steps += 1
+        self.referee.observe(
+            self.t_s,
+            cones=contacts.cones,
+            obstacles=contacts.obstacles,
+            impact_speed_mps=contacts.impact_speed_mps,
+            travelled_m=math.hypot(x1 - x0, y1 - y0),
+        )
+        return self._outputs(accel, (x1, y1, yaw1), (float(vel.x), float(vel.y)))
+
+    def _due(self, name: str) -> bool:
+        return self.steps % self.every[name] == 0
+
+    def _outputs(self, accel: float, pose: tuple[float, float, float], vel: tuple[float, float]) -> list[Output]:
+        t_ns, t_s = self.t_ns, self.t_s
+        x, y, yaw = pose
+        out: list[Output] = []
+        if self._due("gps"):
+            self.gps.measure(t_s, t_ns, x, y, vel[0], vel[1], self.every["gps"] * self.dt)
+        out += [Output(keys.GPS, fix) for fix in self.gps.deliver(t_s)]
+        if self._due("imu"):
+            out.append(Output(keys.IMU, self.imu.sample(t_ns, yaw, self.omega_rps, self.v_mps, accel)))
+        if self._due("wheels"):
+            out.append(Output(keys.WHEELS, self.encoders.sample(t_ns, t_s)))
+        if self._due("sonar"):
+            out.append(Output(keys.SONAR, self._sonar(t_ns, x, y, yaw)))
+        if self._due("bumper"):
+            out.append(
+                Output(
+                    keys.BUMPER,
+                    Bumper(header=Header(stamp_ns=t_ns, frame_id="base_link"), pressed=self.world.bumper_pressed()),
+                )
+            )
+        if self._due("buttons"):
+            out.append(
+                Output(
+                    keys.BUTTONS,
+                    Buttons(
+                        header=Header(stamp_ns=t_ns, frame_id="base_link"),
+                        start=t_s < self.buttons_until["start"],
+                        stop=t_s < self.buttons_until["stop"],
+                    ),
+                )
+            )
+        if self.camera is not None and self._due("camera"):
+            offset = self.settings.robot.length_m / 2
+            pose = (x + offset * math.cos(yaw), y + offset * math.sin(yaw), yaw)
+            frame = self.camera.render(pose, self.omega_rps)
+            out.append(Output(keys.CAMERA, self.camera.header(t_ns), self.camera.encode(frame)))
+        if self._due("truth"):
+            out.append(Output(keys.GROUND_TRUTH, self.ground_truth()))
+        if self._due("referee"):
+            out.append(Output(keys.REFEREE, self.referee.report(stamp_ns=t_ns, t_s=t_s)))
+        if self._due("clock"):
+            speed = self.settings.speed if self.settings.speed > 0 else 1000.0
+            out.append(Output(keys.SIM_CLOCK, Clock(header=Header(stamp_ns=t_ns), sim_time_ns=t_ns, speed=speed)))
+        return out
+
+    def _sonar(self, t_ns: int, x: float, y: float, yaw: float) -> Any:
+        robot = self.settings.robot
+        c, s = math.cos(yaw), math.sin(yaw)
+        ranges = []
+        spread = robot.sonar_beam_width_rad / 3
+        for mount in self.mounts:
+            ox, oy = x + mount.x_m * c - mount.y_m * s, y + mount.x_m * s + mount.y_m * c
+            heading = yaw + mount.yaw_rad
+            distance = min(self.world.ray(ox, oy, heading + d, robot.sonar_max_range_m) for d in (-spread, 0, spread))
+            if distance < robot.sonar_max_range_m:
+                distance += float(self.sonar_rng.normal(0.0, self.course.noise.sonar_sigma_m))
+            ranges.append(min(robot.sonar_max_range_m, max(0.02, distance)))
+        return sonar_scan(
+            ranges,
+            self.mounts,
+            stamp_ns=t_ns,
+            max_range_m=robot.sonar_max_range_m,
+            beam_width_rad=robot.sonar_beam_width_rad,
+        )
+
+    def ground_truth(self) -> GroundTruth:
+        """The true state now (simulation-only key)."""
+        x, y, yaw = self.world.pose()
+        return GroundTruth(
+            header=Header(stamp_ns=self.t_ns),
+            position_m=Vector3(x=x, y=y),
+            yaw_rad=math.atan2(math.sin(yaw), math.cos(yaw)),
+            velocity_body_mps=Vector3(x=self.v_mps),
+            yaw_rate_rps=self.omega_rps,
+            left_wheel_rps=self.phi[0],
+            right_wheel_rps=self.phi[1],
+            in_contact=sorted(self.world.touching)[:256],
+            collisions=self.referee.collisions,
+            cones_touched=sorted(self.referee.touched_at_s)[:64],
+        )

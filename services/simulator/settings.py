@@ -1,0 +1,81 @@
+"""Settings of the simulator service (table ``[simulator]`` of the settings file)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Self
+
+from pydantic import Field, model_validator
+
+from services.common.settings import CommonSettings, Section
+
+COURSES = Path(__file__).parent / "courses"
+BUILTIN_COURSE = COURSES / "robogames.toml"
+
+
+class SideParams(Section):
+    """One side's propulsion plant (Eq. 14) as the simulator models it."""
+
+    h: float = Field(default=12.0, gt=0.0, le=1000.0, description="Input gain of Eq. 14, rad/s^2 per V.")
+    a: float = Field(default=4.0, gt=0.0, le=1000.0, description="Pole of Eq. 14, 1/s.")
+
+
+class RobotParams(Section):
+    """The simulated rover: a six-wheel skid-steer reduced to two wheels (Eqs. 1-2)."""
+
+    wheel_radius_m: float = Field(default=0.10, gt=0.01, le=1.0, description="Wheel radius r, m.")
+    half_track_m: float = Field(default=0.25, gt=0.05, le=2.0, description="Half the wheel track b, m.")
+    length_m: float = Field(default=0.70, gt=0.1, le=3.0, description="Body length, m.")
+    width_m: float = Field(default=0.55, gt=0.1, le=3.0, description="Body width, m.")
+    mass_kg: float = Field(default=22.0, gt=1.0, le=200.0, description="Mass (a 50 lb-class rover), kg.")
+    left: SideParams = Field(default_factory=lambda: SideParams(h=11.5, a=4.1))
+    right: SideParams = Field(default_factory=lambda: SideParams(h=12.4, a=3.9))
+    encoder_ticks_per_rev: int = Field(default=2048, ge=16, le=1_000_000)
+    sonar_max_range_m: float = Field(default=6.0, gt=0.5, le=20.0)
+    sonar_beam_width_rad: float = Field(default=0.5, gt=0.01, lt=3.0)
+    camera_fx_px: float = Field(default=520.0, gt=50.0, description="Focal length, pixels (about 63 deg FOV).")
+    camera_height_m: float = Field(default=0.45, gt=0.05, le=3.0)
+    camera_width_px: int = Field(default=640, ge=160, le=1920)
+    camera_height_px: int = Field(default=480, ge=120, le=1080)
+    jpeg_quality: int = Field(default=80, ge=10, le=100)
+
+
+class Rates(Section):
+    """Publication rates, Hz of simulated time (the gateway's rates: the same keys must look alike)."""
+
+    clock_hz: float = Field(default=100.0, gt=0.0, le=1000.0)
+    imu_hz: float = Field(default=100.0, gt=0.0, le=1000.0)
+    wheels_hz: float = Field(default=50.0, gt=0.0, le=1000.0)
+    sonar_hz: float = Field(default=10.0, gt=0.0, le=100.0)
+    bumper_hz: float = Field(default=20.0, gt=0.0, le=1000.0)
+    buttons_hz: float = Field(default=10.0, gt=0.0, le=1000.0)
+    camera_hz: float = Field(default=10.0, gt=0.0, le=60.0)
+    ground_truth_hz: float = Field(default=50.0, gt=0.0, le=1000.0)
+    referee_hz: float = Field(default=2.0, gt=0.0, le=100.0)
+
+
+class SimulatorTable(Section):
+    """What to simulate and how fast."""
+
+    course: Path = Field(default=BUILTIN_COURSE, description="Course file (TOML).")
+    seed: int = Field(default=1, ge=0, description="Seed of every random draw: same seed, same run.")
+    speed: float = Field(default=1.0, ge=0.0, le=1000.0, description="Real-time factor; 0 runs as fast as it can.")
+    physics_dt_s: float = Field(default=0.01, gt=0.0005, le=0.05, description="Physics and control step, s.")
+    camera: bool = Field(default=True, description="Render and publish camera frames.")
+    watchdog_timeout_s: float = Field(default=0.3, gt=0.01, le=5.0, description="Stale setpoints stop the motors.")
+    knock_speed_mps: float = Field(default=1.2, gt=0.0, description="A cone hit faster than this is knocked over.")
+    robot: RobotParams = Field(default_factory=RobotParams)
+    rates: Rates = Field(default_factory=Rates)
+
+    @model_validator(mode="after")
+    def _rates_fit_the_step(self) -> Self:
+        fastest = max(self.rates.model_dump().values())
+        if fastest * self.physics_dt_s > 1.0 + 1e-9:
+            raise ValueError(f"a {fastest:g} Hz stream needs physics_dt_s <= {1 / fastest:g}")
+        return self
+
+
+class SimulatorSettings(CommonSettings):
+    """Settings of ``magellan run simulator``."""
+
+    simulator: SimulatorTable = Field(default_factory=SimulatorTable)

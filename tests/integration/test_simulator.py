@@ -1,0 +1,226 @@
+"""The simulator process driven over Zenoh exactly as the motion service and the gateway's users would."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+
+from schemas import keys
+from schemas.base import Header
+from schemas.files import Course, load_file
+from schemas.messages import EStop, GroundTruth, RefereeReport, WheelSpeedCommand
+from services.common.codec import decode, encode
+from services.common.geomap import enu_to_geodetic
+from services.simulator.settings import COURSES, RobotParams
+from tests.integration.harness import Hub, wait_for
+
+OPEN_FIELD = COURSES / "open_field.toml"
+SPEED = "4"
+ROBOT = RobotParams()
+
+
+class Driver:
+    """Sends wheel-speed setpoints at 50 Hz (wall) from a thread, like the motion service."""
+
+    def __init__(self, hub: Hub) -> None:
+        self.hub, self.left, self.right = hub, 0.0, 0.0
+        self.sending = threading.Event()
+        self.done = threading.Event()
+        self.thread = threading.Thread(target=self._loop, daemon=True)
+        self.thread.start()
+
+    def _loop(self) -> None:
+        key = keys.WHEEL_SPEEDS.key(robot=self.hub.robot)
+        while not self.done.is_set():
+            if self.sending.is_set():
+                command = WheelSpeedCommand(header=Header(stamp_ns=0), left_rps=self.left, right_rps=self.right)
+                self.hub.session.put(key, encode(command))
+            time.sleep(0.02)
+
+    def drive(self, left: float, right: float) -> None:
+        self.left, self.right = left, right
+        self.sending.set()
+
+    def silence(self) -> None:
+        self.sending.clear()
+
+    def close(self) -> None:
+        self.done.set()
+        self.thread.join(timeout=2)
+
+
+@pytest.fixture
+def sim(hub: Hub):
+    hub.start("services.simulator", "--course", str(OPEN_FIELD), "--speed", SPEED, name="simulator")
+    hub.wait_alive("simulator", timeout_s=30)
+    driver = Driver(hub)
+    yield hub, driver
+    driver.close()
+
+
+def truths(samples) -> list[GroundTruth]:
+    return [decode(payload, GroundTruth) for _, payload in samples]
+
+
+def test_ground_truth_motion_follows_eq2(sim) -> None:
+    hub, driver = sim
+    with hub.collect(keys.GROUND_TRUTH.key(robot=hub.robot)) as samples:
+        driver.drive(6.0, 9.0)
+        wait_for(lambda: len(samples) > 50 * 8, timeout_s=20, what="8 s of simulated ground truth")
+    states = truths(samples)
+    settled = states[len(states) // 2 :]
+    r, b = ROBOT.wheel_radius_m, ROBOT.half_track_m
+    for state in settled:
+        v = r / 2 * (state.left_wheel_rps + state.right_wheel_rps)
+        omega = r / (2 * b) * (state.right_wheel_rps - state.left_wheel_rps)
+        assert state.velocity_body_mps.x == pytest.approx(v, rel=0.02, abs=0.01)
+        assert state.yaw_rate_rps == pytest.approx(omega, rel=0.02, abs=0.01)
+    # integrate Eq. 2 over the settled part and compare with the recorded path
+    x, y = settled[0].position_m.x, settled[0].position_m.y
+    for a, c in itertools.pairwise(settled):
+        dt = (c.header.stamp_ns - a.header.stamp_ns) / 1e9
+        v = r / 2 * (a.left_wheel_rps + a.right_wheel_rps)
+        x += v * math.cos(a.yaw_rad + a.yaw_rate_rps * dt / 2) * dt
+        y += v * math.sin(a.yaw_rad + a.yaw_rate_rps * dt / 2) * dt
+    assert math.hypot(x - settled[-1].position_m.x, y - settled[-1].position_m.y) < 0.05
+    assert settled[-1].left_wheel_rps == pytest.approx(6.0, rel=0.03)
+    assert settled[-1].right_wheel_rps == pytest.approx(9.0, rel=0.03)
+
+
+def test_watchdog_stops_the_wheels_when_setpoints_stop(sim) -> None:
+    hub, driver = sim
+    with hub.collect(keys.GROUND_TRUTH.key(robot=hub.robot)) as samples:
+        driver.drive(8.0, 8.0)
+        wait_for(lambda: samples and truths(samples[-1:])[0].left_wheel_rps > 7.5, timeout_s=15, what="cruise")
+        driver.silence()
+        silenced_ns = truths(samples[-1:])[0].header.stamp_ns
+        wait_for(
+            lambda: truths(samples[-1:])[0].header.stamp_ns > silenced_ns + 2 * 10**9,
+            timeout_s=10,
+            what="2 s of simulated time",
+        )
+    states = truths(samples)
+    after = [s for s in states if s.header.stamp_ns > silenced_ns + int(1.2e9)]
+    assert after and all(abs(s.left_wheel_rps) < 0.2 and abs(s.right_wheel_rps) < 0.2 for s in after)
+    assert after[-1].velocity_body_mps.x == pytest.approx(0.0, abs=0.02)
+
+
+def test_estop_stops_the_wheels_while_setpoints_keep_coming(sim) -> None:
+    hub, driver = sim
+    estop_key = keys.ESTOP.key(robot=hub.robot)
+    with hub.collect(keys.GROUND_TRUTH.key(robot=hub.robot)) as samples:
+        driver.drive(8.0, 8.0)
+        wait_for(lambda: samples and truths(samples[-1:])[0].left_wheel_rps > 7.5, timeout_s=15, what="cruise")
+        engaged_ns = truths(samples[-1:])[0].header.stamp_ns
+        hub.session.put(estop_key, encode(EStop(header=Header(stamp_ns=0), engaged=True, reason="test")))
+        wait_for(
+            lambda: truths(samples[-1:])[0].header.stamp_ns > engaged_ns + 2 * 10**9,
+            timeout_s=10,
+            what="2 s after the e-stop",
+        )
+        stopped = truths(samples[-1:])[0]
+        hub.session.put(estop_key, encode(EStop(header=Header(stamp_ns=0), engaged=False)))
+        wait_for(lambda: truths(samples[-1:])[0].left_wheel_rps > 7.0, timeout_s=15, what="moving again")
+    assert abs(stopped.left_wheel_rps) < 0.2 and abs(stopped.right_wheel_rps) < 0.2
+
+
+def test_every_sensor_validates_at_its_declared_rate(sim) -> None:
+    hub, driver = sim
+    specs = [
+        keys.GPS,
+        keys.IMU,
+        keys.WHEELS,
+        keys.SONAR,
+        keys.BUMPER,
+        keys.BUTTONS,
+        keys.CAMERA,
+        keys.SIM_CLOCK,
+        keys.GROUND_TRUTH,
+        keys.REFEREE,
+    ]
+    stamps: dict[str, list[int]] = defaultdict(list)
+    frames: list[bytes] = []
+    lock = threading.Lock()
+
+    def listener(spec: keys.KeySpec) -> Any:
+        def on_sample(sample) -> None:
+            if spec.encoding.value == "image/jpeg":
+                header: Any = decode(sample.attachment.to_bytes(), spec.model)
+                with lock:
+                    frames.append(sample.payload.to_bytes())
+            else:
+                header = decode(sample.payload.to_bytes(), spec.model)
+            with lock:
+                stamps[spec.template].append(header.header.stamp_ns)
+
+        return hub.session.declare_subscriber(spec.key(robot=hub.robot), on_sample)
+
+    subscribers = [listener(spec) for spec in specs]
+    driver.drive(4.0, 4.0)
+    wait_for(lambda: len(stamps[keys.SIM_CLOCK.template]) > 600, timeout_s=20, what="6 s of simulated time")
+    for subscriber in subscribers:
+        subscriber.undeclare()
+    expected = {
+        keys.GPS: 5.0,
+        keys.IMU: 100.0,
+        keys.WHEELS: 50.0,
+        keys.SONAR: 10.0,
+        keys.BUMPER: 20.0,
+        keys.BUTTONS: 10.0,
+        keys.CAMERA: 10.0,
+        keys.SIM_CLOCK: 100.0,
+        keys.GROUND_TRUTH: 50.0,
+        keys.REFEREE: 2.0,
+    }
+    for spec, rate in expected.items():
+        got = sorted(stamps[spec.template])
+        measured = (len(got) - 1) / ((got[-1] - got[0]) / 1e9)
+        print(f"{spec.template}: {len(got)} messages, {measured:.2f} Hz (declared {spec.rate_hz:g})")
+        assert spec.rate_hz == rate
+        assert measured == pytest.approx(rate, rel=0.05)
+    image = cv2.imdecode(np.frombuffer(frames[-1], np.uint8), cv2.IMREAD_COLOR)
+    assert image.shape == (480, 640, 3)
+
+
+def test_a_scripted_contact_is_scored_by_the_referee(hub: Hub, tmp_path: Path) -> None:
+    text = OPEN_FIELD.read_text()
+    course = tmp_path / "straight.toml"
+    # the destination 6 m straight ahead of the start pose (yaw 45 degrees), no bonus cone
+    original = load_file(OPEN_FIELD, Course)
+    lat, lon, _ = enu_to_geodetic(6 * math.cos(math.pi / 4), 6 * math.sin(math.pi / 4), original.origin)
+    head = text[: text.index("[[mission.cones]]")].replace('map = "maps/', f'map = "{COURSES}/maps/')
+    course.write_text(
+        head + f'[[mission.cones]]\nname = "finish"\nrole = "destination"\n'
+        f"position = {{ latitude_deg = {lat}, longitude_deg = {lon} }}\n"
+    )
+    hub.start("services.simulator", "--course", str(course), "--speed", SPEED, name="simulator")
+    hub.wait_alive("simulator", timeout_s=30)
+    driver = Driver(hub)
+    try:
+        with hub.collect(keys.REFEREE.key(robot=hub.robot)) as reports:
+            pressed = hub.client.call("simulator", "press", {"button": "start"})
+            assert pressed.result["button"] == "start"
+            driver.drive(8.0, 8.0)
+            wait_for(
+                lambda: reports and decode(reports[-1][1], RefereeReport).destination_touched,
+                timeout_s=30,
+                what="the destination touched",
+            )
+        final = decode(reports[-1][1], RefereeReport)
+        assert not final.running
+        assert final.score_s is not None and 5.0 < final.score_s < 12.0
+        assert final.score_s == pytest.approx(final.cones[0].touched_at_s)
+        assert final.collisions == 0
+        status = hub.client.call("simulator", "status").result
+        assert status["referee"]["destination_touched"] is True  # type: ignore[call-overload]
+    finally:
+        driver.close()

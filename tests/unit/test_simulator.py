@@ -1,0 +1,248 @@
+"""The simulator's pure core: Eq. 2 motion, determinism, sensor rates and models, referee, camera."""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from schemas import keys
+from schemas.base import Point2
+from schemas.files import Course, GpsJump, GpsOutage
+from services.common.geomap import geodetic_to_enu
+from services.simulator.core import Simulation, load_course
+from services.simulator.settings import COURSES, SimulatorTable
+
+OPEN_FIELD = COURSES / "open_field.toml"
+
+
+def make(course_path: Path = OPEN_FIELD, *, camera: bool = False, seed: int = 1, **noise) -> Simulation:
+    course, geomap = load_course(course_path)
+    if noise:
+        course = course.model_copy(update={"noise": course.noise.model_copy(update=noise)})
+    return Simulation(SimulatorTable(seed=seed, camera=camera), course, geomap)
+
+
+def drive(sim: Simulation, left: float, right: float, seconds: float) -> list:
+    outputs = []
+    for _ in range(round(seconds / sim.dt)):
+        sim.command(left, right)
+        outputs += sim.step()
+    return outputs
+
+
+def test_straight_and_turning_motion_follow_eq2() -> None:
+    sim = make()
+    drive(sim, 8.0, 8.0, 5.0)  # settle at 8 rad/s per wheel
+    x0, y0, yaw0 = sim.world.pose()
+    drive(sim, 8.0, 8.0, 2.0)
+    x1, y1, _ = sim.world.pose()
+    r = sim.settings.robot.wheel_radius_m
+    truth = sim.ground_truth()
+    v = r / 2 * (truth.left_wheel_rps + truth.right_wheel_rps)
+    assert math.hypot(x1 - x0, y1 - y0) == pytest.approx(v * 2.0, rel=0.01)
+    assert math.atan2(y1 - y0, x1 - x0) == pytest.approx(yaw0, abs=0.01)
+    drive(sim, 4.0, 8.0, 5.0)
+    _, _, yaw_a = sim.world.pose()
+    drive(sim, 4.0, 8.0, 1.0)
+    _, _, yaw_b = sim.world.pose()
+    b = sim.settings.robot.half_track_m
+    truth = sim.ground_truth()
+    omega = r / (2 * b) * (truth.right_wheel_rps - truth.left_wheel_rps)  # Eq. 2, third row
+    assert yaw_b - yaw_a == pytest.approx(omega * 1.0, rel=0.02)
+    assert truth.yaw_rate_rps == pytest.approx(omega, rel=0.02)
+
+
+def test_same_seed_and_commands_give_the_same_run() -> None:
+    runs = []
+    for _ in range(2):
+        sim = make(seed=7)
+        trace = []
+        for k in range(800):
+            sim.command(6.0 + 2.0 * math.sin(k / 50), 6.0 - 2.0 * math.sin(k / 70))
+            for output in sim.step():
+                if output.spec is keys.GPS:
+                    trace.append((output.message.latitude_deg, output.message.longitude_deg))
+            trace.append(sim.world.pose())
+        runs.append(trace)
+    assert runs[0] == runs[1]
+    other = make(seed=8)
+    for k in range(800):
+        other.command(6.0 + 2.0 * math.sin(k / 50), 6.0 - 2.0 * math.sin(k / 70))
+        other.step()
+    assert other.world.pose() == runs[0][-1], "the trajectory does not depend on sensor noise"
+
+
+def test_every_stream_comes_at_its_rate() -> None:
+    sim = make(camera=True, gps_latency_s=0.0)
+    counts = Counter(output.spec.template for output in drive(sim, 5.0, 5.0, 10.0))
+    rates = sim.settings.rates
+    expected = {
+        keys.IMU: rates.imu_hz,
+        keys.WHEELS: rates.wheels_hz,
+        keys.SONAR: rates.sonar_hz,
+        keys.BUMPER: rates.bumper_hz,
+        keys.BUTTONS: rates.buttons_hz,
+        keys.CAMERA: rates.camera_hz,
+        keys.SIM_CLOCK: rates.clock_hz,
+        keys.GROUND_TRUTH: rates.ground_truth_hz,
+        keys.REFEREE: rates.referee_hz,
+        keys.GPS: sim.course.noise.gps_rate_hz,
+    }
+    for spec, rate in expected.items():
+        assert counts[spec.template] == round(rate * 10.0), spec.template
+
+
+def test_gps_noise_outages_and_jumps() -> None:
+    sim = make(
+        gps_sigma_m=2.0,
+        gps_bias_walk_m_per_sqrt_s=0.0,
+        gps_latency_s=0.0,
+        gps_outages=[GpsOutage(start_s=10.0, duration_s=5.0)],
+        gps_jumps=[GpsJump(start_s=20.0, duration_s=2.0, offset=Point2(x_m=20.0, y_m=0.0))],
+    )
+    errors, times, jumped = [], [], []
+    for _ in range(round(30.0 / sim.dt)):
+        for output in sim.step():
+            if output.spec is keys.GPS:
+                x, y = geodetic_to_enu(output.message.latitude_deg, output.message.longitude_deg, sim.course.origin)
+                tx, ty, _ = sim.world.pose()
+                t = output.message.header.stamp_ns / 1e9
+                times.append(t)
+                (jumped if 20.0 <= t < 22.0 else errors).append(
+                    math.hypot(x - tx, y - ty) if t < 20 or t >= 22 else x - tx
+                )
+    assert not [t for t in times if 10.0 <= t < 15.0], "no fix during the outage"
+    rms = math.sqrt(np.mean(np.square(errors)))
+    assert 2.0 < rms < 3.5, "sqrt(2) x 2 m per axis, about 2.8 m"
+    assert np.mean(jumped) == pytest.approx(20.0, abs=3.0)
+
+
+def test_gps_latency_delays_delivery_not_stamps() -> None:
+    sim = make(gps_latency_s=0.2)
+    delivered = []
+    for _ in range(round(3.0 / sim.dt)):
+        for output in sim.step():
+            if output.spec is keys.GPS:
+                delivered.append((sim.t_s, output.message.header.stamp_ns / 1e9))
+    assert delivered and all(now - stamp == pytest.approx(0.2, abs=1e-9) for now, stamp in delivered)
+
+
+def test_imu_measures_yaw_rate_gravity_and_heading() -> None:
+    sim = make(gyro_sigma_rps=0.0, accel_sigma_mps2=0.0, mag_sigma_t=0.0, imu_vibration_mps2=0.0, gyro_bias_rps=0.0)
+    imu = [o.message for o in drive(sim, 4.0, 8.0, 6.0) if o.spec is keys.IMU][-1]
+    assert imu.angular_velocity_rps.z == pytest.approx(sim.omega_rps, rel=1e-6)
+    assert imu.linear_acceleration_mps2.z == pytest.approx(9.80665)
+    assert imu.linear_acceleration_mps2.y == pytest.approx(sim.v_mps * sim.omega_rps, rel=1e-3)
+    declination = math.radians(sim.course.magnetic_declination_deg)
+    heading = math.atan2(imu.magnetic_field_t.y, imu.magnetic_field_t.x)  # direction of magnetic north, body frame
+    _, _, yaw = sim.world.pose()
+    expected = math.pi / 2 - declination - yaw
+    assert math.remainder(heading - expected, 2 * math.pi) == pytest.approx(0.0, abs=0.02)
+
+
+def test_encoders_are_quantised_and_track_the_wheels() -> None:
+    sim = make()
+    wheels = [o.message for o in drive(sim, 6.0, 6.0, 5.0) if o.spec is keys.WHEELS]
+    last = wheels[-1]
+    assert last.left_angular_velocity_rps == pytest.approx(sim.phi[0], rel=0.02)
+    step = 2 * math.pi / sim.settings.robot.encoder_ticks_per_rev / (1 / sim.settings.rates.wheels_hz)
+    assert (last.left_angular_velocity_rps / step) == pytest.approx(round(last.left_angular_velocity_rps / step))
+
+
+def test_sonar_sees_an_obstacle_ahead() -> None:
+    sim = make(COURSES / "hidden_obstacle.toml", sonar_sigma_m=0.0)
+    scans = [o.message for o in drive(sim, 8.0, 8.0, 20.0) if o.spec is keys.SONAR]
+    front = [scan.ranges_m[3] for scan in scans]
+    assert front[0] == sim.settings.robot.sonar_max_range_m
+    assert min(front) < 1.0, "the trailer 17 m ahead comes within the sonar's reach"
+    assert sim.ground_truth().collisions == 0 or sim.referee.start_s is None
+
+
+def test_referee_scores_a_scripted_contact(tmp_path) -> None:
+    sim = make()
+    course = sim.course
+    start = sim.world.pose()
+    bonus = next(c for c in sim.world.cones if c.cone.name == "bonus")
+    # put the rover 2 m short of the bonus cone, facing it, and press start
+    heading = math.atan2(bonus.y_m - start[1], bonus.x_m - start[0])
+    sim.world.body.position = (bonus.x_m - 2.0 * math.cos(heading), bonus.y_m - 2.0 * math.sin(heading))
+    sim.world.body.angle = heading
+    sim.press("start")
+    drive(sim, 6.0, 6.0, 5.0)
+    report = sim.referee.report(stamp_ns=sim.t_ns, t_s=sim.t_s)
+    cone = next(c for c in report.cones if c.name == "bonus")
+    assert cone.touched and not cone.knocked and 1.0 < (cone.touched_at_s or 0) < 5.0
+    assert report.score_s is None and not report.destination_touched and report.running
+    goal = next(c for c in sim.world.cones if c.cone.name == "finish")
+    sim.world.body.position = (goal.x_m - 1.0, goal.y_m)
+    sim.world.body.angle = 0.0
+    t_goal = sim.t_s
+    drive(sim, 6.0, 6.0, 3.0)
+    report = sim.referee.report(stamp_ns=sim.t_ns, t_s=sim.t_s)
+    arrival = next(c for c in report.cones if c.name == "finish").touched_at_s
+    assert report.destination_touched and not report.running
+    assert arrival is not None and t_goal < arrival + 0.0 < sim.t_s
+    assert report.score_s == pytest.approx(arrival * 0.7), "time x the bonus cone's multiplier"
+    assert course.mission.destination.name == "finish"
+
+
+def test_collisions_and_knocked_cones_are_recorded() -> None:
+    sim = make(COURSES / "hidden_obstacle.toml")
+    sim.press("start")
+    drive(sim, 20.0, 20.0, 12.0)  # 2 m/s straight into the trailer
+    report = sim.referee.report(stamp_ns=sim.t_ns, t_s=sim.t_s)
+    assert report.collisions == 1 and report.collided_with == ["trailer"]
+    assert "trailer" in sim.ground_truth().in_contact
+    assert sim.world.pose()[0] < 17.0, "the trailer stops the rover"
+    fast = make()
+    goal = next(c for c in fast.world.cones if c.cone.name == "finish")
+    fast.world.body.position = (goal.x_m - 6.0, goal.y_m)
+    fast.world.body.angle = 0.0
+    fast.press("start")
+    drive(fast, 20.0, 20.0, 5.0)
+    result = next(c for c in fast.referee.report(stamp_ns=0, t_s=fast.t_s).cones if c.name == "finish")
+    assert result.touched and result.knocked, "hit at 2 m/s, over the 1.2 m/s knock speed"
+
+
+def test_camera_renders_an_orange_cone_ahead() -> None:
+    sim = make(camera=True)
+    goal = next(c for c in sim.world.cones if c.cone.name == "finish")
+    sim.world.body.position = (goal.x_m - 6.0, goal.y_m)
+    sim.world.body.angle = 0.0
+    frames = [o for o in drive(sim, 0.0, 0.0, 0.3) if o.spec is keys.CAMERA]
+    image = cv2.imdecode(np.frombuffer(frames[-1].jpeg, np.uint8), cv2.IMREAD_COLOR)
+    assert image.shape == (480, 640, 3)
+    hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
+    orange = cv2.inRange(hsv, (5, 150, 150), (20, 255, 255))
+    cols = np.flatnonzero(orange.sum(axis=0))
+    assert orange.sum() > 0 and abs((cols.min() + cols.max()) / 2 - 320) < 15, "the cone is centred"
+    # 6 m away (camera 0.35 m ahead of the centre): a 0.46 m cone spans about fx * 0.46 / 5.65 px
+    rows = np.flatnonzero(orange.sum(axis=1))
+    assert rows.max() - rows.min() == pytest.approx(520 * 0.46 / 5.65, rel=0.15)
+    header = frames[-1].message
+    assert (header.width_px, header.height_px, header.fx_px) == (640, 480, 520.0)
+
+
+@pytest.mark.parametrize("lighting", ["day", "dusk", "night"])
+def test_lighting_darkens_the_frame(lighting) -> None:
+    course, geomap = load_course(OPEN_FIELD)
+    course = course.model_copy(update={"lighting": lighting})
+    sim = Simulation(SimulatorTable(camera=True), course, geomap)
+    frame = [o for o in drive(sim, 0.0, 0.0, 0.2) if o.spec is keys.CAMERA][-1]
+    mean = cv2.imdecode(np.frombuffer(frame.jpeg, np.uint8), cv2.IMREAD_GRAYSCALE).mean()
+    assert {"day": mean > 120, "dusk": 50 < mean < 120, "night": mean < 40}[lighting]
+
+
+def test_every_shipped_course_loads_and_runs() -> None:
+    names = sorted(path.stem for path in COURSES.glob("*.toml"))
+    assert names == ["hidden_obstacle", "narrow_passage", "open_field", "robogames"]
+    for name in names:
+        sim = make(COURSES / f"{name}.toml", camera=True)
+        drive(sim, 3.0, 3.0, 0.5)
+        assert isinstance(sim.course, Course)
+        assert not sim.world.touching, f"{name}: the start pose is free"
