@@ -16,16 +16,22 @@ from rich.table import Table
 from schemas.export import export
 from schemas.keys import SERVICES
 from services import catalog, keytable
+from services.common.client import ServiceClient
 from services.common.session import open_session
 from services.common.settings import DEFAULT_LOCATOR, ZenohMode, ZenohSettings
+from services.orchestrator.checker import Library, check
+from services.orchestrator.fsmfile import FsmFileError, read
+from services.orchestrator.graph import draw
 
 app = typer.Typer(help="Magellan: a RoboMagellan autonomy stack on Zenoh.", no_args_is_help=True, add_completion=False)
 schemas_app = typer.Typer(help="The message and file schemas (the contract).", no_args_is_help=True)
 app.add_typer(schemas_app, name="schemas")
-console = Console()
+fsm_app = typer.Typer(help="FSM description files: check and draw them.", no_args_is_help=True)
+app.add_typer(fsm_app, name="fsm")
+console = Console(soft_wrap=True)
 if not console.is_terminal:  # piped output: do not fold tables to 80 columns
-    console = Console(width=200)
-errors = Console(stderr=True)
+    console = Console(width=200, soft_wrap=True)
+errors = Console(stderr=True, soft_wrap=True)
 
 SIM_STACK = ("simulator", "localization", "motion", "vision", "planner", "orchestrator")
 
@@ -121,6 +127,56 @@ def router(
     console.print(f"zenoh {mode} {session.zid()} listening on {', '.join(endpoints)}; Ctrl-C stops it")
     stop.wait()
     session.close()
+
+
+@fsm_app.command("check")
+def fsm_check(
+    file: Annotated[Path, typer.Argument(help="FSM description file")],
+    online: Annotated[bool, typer.Option(help="also check against the registries of the running modules")] = False,
+    connect: Annotated[str, typer.Option(help="Zenoh endpoint of the running stack")] = DEFAULT_LOCATOR,
+    robot: Annotated[str, typer.Option(help="robot name")] = "bruce",
+    timeout: Annotated[float, typer.Option(help="seconds to wait for the modules")] = 5.0,
+) -> None:
+    """Validate FILE against the module catalog (and with --online, against the running modules)."""
+    try:
+        spec = check(read(file))
+        where = "the catalog"
+        if online:
+            with open_session(ZenohSettings(connect=[connect], listen=[])) as session:
+                client = ServiceClient(session, robot=robot, caller="cli")
+                alive = client.alive(timeout_s=min(timeout, 2.0))
+                missing = sorted(spec.services - alive)
+                if missing:
+                    errors.print(f"[red]{file}: not running: {', '.join(missing)}[/red]")
+                    raise typer.Exit(1)
+                registries = [client.registry(name, timeout_s=timeout) for name in sorted(spec.services)]
+            spec = check(read(file), Library.online(registries))
+            where = "the running modules"
+    except FsmFileError as error:
+        errors.print(str(error), markup=False, highlight=False)
+        raise typer.Exit(1) from None
+    finals = [name for name, state in spec.states.items() if state.final]
+    console.print(
+        f"{file}: ok against {where}: {len(spec.states)} states, initial {spec.initial}, "
+        f"final {', '.join(finals) or 'none'}; uses {', '.join(sorted(spec.services)) or 'no module'}"
+    )
+
+
+@fsm_app.command("graph")
+def fsm_graph(
+    file: Annotated[Path, typer.Argument(help="FSM description file")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="out.svg, out.png or out.dot")],
+) -> None:
+    """Draw the machine of FILE, like the paper's Fig. 5."""
+    try:
+        draw(check(read(file)), output)
+    except FsmFileError as error:
+        errors.print(str(error), markup=False, highlight=False)
+        raise typer.Exit(1) from None
+    except ValueError as error:
+        errors.print(f"[red]{error}[/red]")
+        raise typer.Exit(2) from None
+    console.print(f"wrote {output}")
 
 
 def main() -> None:

@@ -26,6 +26,10 @@ class InvalidParams(ActionError):
     code = ActionErrorCode.INVALID_PARAMS.value
 
 
+class StartupError(Exception):
+    """A service cannot start: a bad input file, missing modules. The message says which and why."""
+
+
 class ActionFailed(Exception):
     """Client side: the service answered with an error reply."""
 

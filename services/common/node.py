@@ -28,7 +28,7 @@ from typing import Any, Generic, TypeVar
 import zenoh
 from pydantic import BaseModel, JsonValue, ValidationError
 
-from schemas import keys
+from schemas import catalog, keys
 from schemas.base import Header, Message, Model
 from schemas.keys import Encoding, KeySpec
 from schemas.messages import (
@@ -286,6 +286,17 @@ class Node:
         key = self.key(keys.ACTION, service=self.name, name=name)
         self._actions[name] = _Action(name, params, handler, description)
         self._declared.append(self.session.declare_queryable(key, self._enqueue_query))
+
+    def serve(self, name: str, handler: Callable[[Any], dict[str, JsonValue] | None]) -> None:
+        """Serve this module's catalog action ``name`` (its parameters and description from ``schemas.catalog``)."""
+        spec = catalog.action(self.name, name)
+        self.action(name, handler, params=spec.params, description=spec.description)
+
+    def raises(self, name: str) -> ConditionPublisher:
+        """Declare this module's catalog condition ``name``."""
+        spec = catalog.condition(self.name, name)
+        params = None if spec.params is catalog.NoParams else spec.params
+        return self.condition(name, description=spec.description, params=params)
 
     def condition(self, name: str, *, description: str, params: type[BaseModel] | None = None) -> ConditionPublisher:
         """Declare a condition of this module; the returned publisher raises and clears it."""

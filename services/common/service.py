@@ -19,6 +19,7 @@ import zenoh
 
 from schemas.files import FileError
 from services.common.clock import SimClock
+from services.common.errors import StartupError
 from services.common.node import Node
 from services.common.settings import CommonSettings, SettingsError, load_settings, merge, parse_assignment
 
@@ -102,7 +103,7 @@ def service_main(
 ) -> int:
     """Parse flags, load settings, open the node, let ``build`` declare the service, run it.
 
-    ``build`` refuses a bad input file by raising ``FileError``. Exit codes: 0
+    ``build`` refuses to start by raising ``FileError`` or ``StartupError``. Exit codes: 0
     after a clean stop, 2 for bad settings or input files, 3 if Zenoh cannot open.
     """
     parser = argparse.ArgumentParser(prog=f"magellan run {name}", description=description)
@@ -131,8 +132,8 @@ def service_main(
     with node:
         try:
             build(node, settings)
-        except FileError as error:
-            log.error("%s", error)
+        except (FileError, StartupError) as error:
+            log.error("refusing to start: %s", error)
             return 2
         if isinstance(node.clock, SimClock):
             log.info("following sim/clock")

@@ -15,9 +15,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, JsonValue
+from pydantic import BaseModel, JsonValue
 
 from schemas import keys
+from schemas.catalog import Press
 from services.common.errors import ActionError
 from services.common.node import Node
 from services.common.service import Flag, service_main
@@ -38,13 +39,6 @@ PUBLISHED = (
     keys.GROUND_TRUTH,
     keys.REFEREE,
 )
-
-
-class PressParams(BaseModel):
-    """Parameters of ``press``."""
-
-    model_config = ConfigDict(extra="forbid")
-    button: str = Field(pattern="^(start|stop)$", description="start or stop")
 
 
 class SimulatorRunner:
@@ -113,7 +107,7 @@ def build(node: Node, settings: SimulatorSettings) -> None:
     node.subscribe(keys.WHEEL_SPEEDS, lambda message: runner.inbox.put(("command", message)))
     node.subscribe(keys.ESTOP, lambda message: runner.inbox.put(("estop", message)))
 
-    def press(params: PressParams) -> dict[str, JsonValue]:
+    def press(params: Press) -> dict[str, JsonValue]:
         runner.inbox.put(("press", params.button))
         return {"button": params.button, "sim_time_s": sim.t_s}
 
@@ -136,10 +130,10 @@ def build(node: Node, settings: SimulatorSettings) -> None:
             "referee": report.model_dump(mode="json", exclude={"header"}),
         }
 
-    node.action("press", press, params=PressParams, description="Press the start or stop button for 0.5 s.")
-    node.action("pause", pause, description="Freeze simulated time.")
-    node.action("resume", resume, description="Let simulated time run again.")
-    node.action("status", status, description="Simulated time and the referee's view of the run.")
+    node.serve("press", press)
+    node.serve("pause", pause)
+    node.serve("resume", resume)
+    node.serve("status", status)
     node.worker(runner.run, name="physics")
 
 

@@ -13,12 +13,15 @@ import pytest
 from services import catalog
 from tests.integration.harness import Hub
 
+ALONE = {"orchestrator": {"MAGELLAN_ORCHESTRATOR__CHECK_REGISTRIES": "false"}}
+"""Settings that let a service start with no other module running."""
+
 CASES = [(name, f"services.{name}") for name in catalog.available()] + [("probe", "tests.integration.probe_service")]
 
 
 @pytest.mark.parametrize(("name", "module"), CASES, ids=[name for name, _ in CASES])
 def test_service_starts_answers_and_stops(hub: Hub, name: str, module: str) -> None:
-    service = hub.start(module, name=name)
+    service = hub.start(module, name=name, env=ALONE.get(name))
     hub.wait_alive(name, timeout_s=30)
     registry = hub.client.registry(name, timeout_s=5)
     assert registry.service == name

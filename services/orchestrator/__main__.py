@@ -1,0 +1,5 @@
+import sys
+
+from services.orchestrator.node import main
+
+sys.exit(main())

@@ -1,0 +1,265 @@
+"""The FSM interpreter's core: states, rules, built-ins, safety; no Zenoh, time passed in.
+
+Semantics (where the paper is silent, our choices):
+
+- Entering a state runs its entry actions in order, then evaluates its rules.
+- A rule fires when its condition holds and is armed; it is disarmed when it
+  fires and re-armed when its condition stops holding, so a level condition
+  fires once per rising edge, and at entry if it already holds, unless it is
+  the condition whose edge caused the transition: an edge is consumed by
+  the rule it fires, so a bumper hit that leaves one state does not also
+  fire the next state's bumper rule.
+- Rules are tried in file order; the first rule that changes state ends
+  the evaluation, and the new state's entry actions run.
+- A condition without parameters holds while the module says it is active;
+  one with parameters compares the module's measurement with the argument
+  (``schemas.catalog.Threshold``).
+- ``change(next_state: last_state)`` returns to the state before the current one.
+- Timers and counters are global to the machine and survive transitions.
+- An entry action that fails raises the built-in ``action_failed``.
+- ``safe_stop``: an e-stop, the stop button or a lost service sends the
+  machine there from any state; only ``resume`` leaves it.
+"""
+
+from __future__ import annotations
+
+import operator
+from dataclasses import dataclass, field
+from typing import Any
+
+from schemas.catalog import Threshold
+from services.orchestrator.builtins import LAST_STATE, SAFE_STOP
+from services.orchestrator.checker import FsmSpec, Ref, StateSpec
+
+OPS = {"<=": operator.le, ">=": operator.ge, "<": operator.lt, ">": operator.gt, "==": operator.eq}
+
+
+@dataclass(frozen=True)
+class RunAction:
+    """Run a module's action (the node sends the query)."""
+
+    ref: Ref
+    epoch: int
+    """The state entry this belongs to: stale effects are skipped after a transition."""
+
+
+@dataclass(frozen=True)
+class Transition:
+    """The machine changed state."""
+
+    from_state: str | None
+    to_state: str
+    trigger: str
+    reason: str
+
+
+@dataclass(frozen=True)
+class EStopCommand:
+    """Publish the e-stop (engaged on safe stop, released on resume)."""
+
+    engaged: bool
+    reason: str
+
+
+@dataclass(frozen=True)
+class LogLine:
+    """A ``log(message: ...)`` built-in."""
+
+    message: str
+
+
+Effect = RunAction | Transition | EStopCommand | LogLine
+
+
+@dataclass
+class ConditionState:
+    """The latest report of a module's condition."""
+
+    active: bool
+    values: dict[str, Any] = field(default_factory=dict)
+
+
+class Machine:
+    """Interprets one checked description file."""
+
+    def __init__(
+        self,
+        spec: FsmSpec,
+        thresholds: dict[tuple[str, str], dict[str, Threshold]] | None = None,
+        defaults: dict[tuple[str, str], dict[str, Any]] | None = None,
+    ) -> None:
+        self.spec = spec
+        self.thresholds = thresholds or {}
+        self.defaults = defaults or {}
+        self.state: str | None = None
+        self.last_state: str | None = None
+        self.before_safe_stop: str | None = None
+        self.epoch = 0
+        self.conditions: dict[tuple[str, str], ConditionState] = {}
+        self.buttons = {"start": False, "stop": False}
+        self.timers: dict[str, float] = {}
+        self.counters: dict[str, int] = {}
+        self.failed: set[str] = set()
+        self.armed: list[bool] = []
+        self.now_s = 0.0
+
+    # ------------------------------------------------------------------ inputs
+
+    def start(self, now_s: float) -> list[Effect]:
+        """Enter the initial state."""
+        self.now_s = now_s
+        return self._enter(self.spec.initial, trigger="start", reason="mission loaded")
+
+    def condition(self, service: str, name: str, *, active: bool, values: dict[str, Any], now_s: float) -> list[Effect]:
+        """A module raised or cleared a condition."""
+        self.now_s = now_s
+        self.conditions[(service, name)] = ConditionState(active, dict(values))
+        return self._evaluate()
+
+    def buttons_pressed(self, *, start: bool, stop: bool, now_s: float) -> list[Effect]:
+        """The robot's buttons; the stop button is a safe stop."""
+        self.now_s = now_s
+        self.buttons = {"start": start, "stop": stop}
+        if stop and self.state != SAFE_STOP:
+            return self.safe_stop("the stop button was pressed", now_s=now_s)
+        return self._evaluate()
+
+    def action_result(self, effect: RunAction, *, ok: bool, message: str, now_s: float) -> list[Effect]:
+        """The outcome of a ``RunAction``; a failure raises ``action_failed``."""
+        self.now_s = now_s
+        if ok or effect.epoch != self.epoch:
+            return []
+        self.failed.add(effect.ref.alias)
+        return self._evaluate()
+
+    def tick(self, now_s: float) -> list[Effect]:
+        """Time passed: timers may have run out."""
+        self.now_s = now_s
+        if any(deadline <= now_s for deadline in self.timers.values()):
+            return self._evaluate()
+        return []
+
+    def safe_stop(self, reason: str, *, now_s: float) -> list[Effect]:
+        """Go to ``safe_stop`` from any state, with the motors stopped."""
+        self.now_s = now_s
+        if self.state == SAFE_STOP:
+            return []
+        self.before_safe_stop = self.state
+        previous = self.state
+        self.last_state, self.state = self.state, SAFE_STOP
+        self.epoch += 1
+        return [EStopCommand(True, reason), Transition(previous, SAFE_STOP, "safety", reason)]
+
+    def resume(self, state: str | None, *, now_s: float) -> list[Effect]:
+        """Leave ``safe_stop`` for ``state`` (default: the state it interrupted); release the e-stop."""
+        self.now_s = now_s
+        if self.state != SAFE_STOP:
+            raise ValueError(f"the machine is in {self.state!r}, not in safe_stop")
+        target = state or self.before_safe_stop or self.spec.initial
+        if target not in self.spec.states:
+            raise ValueError(f"no state {target!r}; states are {', '.join(self.spec.states)}")
+        return [
+            EStopCommand(False, f"resumed to {target}"),
+            *self._enter(target, trigger="resume", reason="operator resume"),
+        ]
+
+    # ------------------------------------------------------------------ evaluation
+
+    def _enter(self, name: str, *, trigger: str, reason: str) -> list[Effect]:
+        return self._switch(name, trigger, reason) + self._evaluate()
+
+    def _run(self, refs: tuple[Ref, ...]) -> list[Effect]:
+        effects: list[Effect] = []
+        for ref in refs:
+            if not ref.builtin:
+                effects.append(RunAction(ref, self.epoch))
+                continue
+            args = ref.args
+            if ref.name == "timer_start":
+                self.timers[str(args["name"])] = self.now_s + float(args["seconds"])
+            elif ref.name == "timer_stop":
+                self.timers.pop(str(args["name"]), None)
+            elif ref.name == "counter_add":
+                key = str(args["name"])
+                self.counters[key] = self.counters.get(key, 0) + int(args.get("amount", 1))
+            elif ref.name == "counter_reset":
+                self.counters[str(args["name"])] = 0
+            elif ref.name == "log":
+                effects.append(LogLine(str(args["message"])))
+        return effects
+
+    def holds(self, ref: Ref) -> bool:
+        """Whether a rule's condition holds now."""
+        args = ref.args
+        if ref.builtin:
+            if ref.name == "always":
+                return True
+            if ref.name == "timer_expired":
+                deadline = self.timers.get(str(args["name"]))
+                return deadline is not None and deadline <= self.now_s
+            if ref.name == "counter_at_least":
+                return self.counters.get(str(args["name"]), 0) >= int(args["value"])
+            if ref.name == "start_pressed":
+                return self.buttons["start"]
+            if ref.name == "stop_pressed":
+                return self.buttons["stop"]
+            if ref.name == "action_failed":
+                wanted = args.get("action")
+                return bool(self.failed) if wanted is None else wanted in self.failed
+            raise KeyError(ref.name)
+        report = self.conditions.get((ref.service, ref.name))
+        if report is None or not report.active:
+            return False
+        thresholds = self.thresholds.get((ref.service, ref.name), {})
+        defaults = self.defaults.get((ref.service, ref.name), {})
+        for param, rule in thresholds.items():
+            limit = args.get(param, defaults.get(param))
+            measured = report.values.get(rule.value)
+            if limit is None or measured is None or not OPS[rule.op](measured, limit):
+                return False
+        return True
+
+    def _evaluate(self) -> list[Effect]:
+        effects: list[Effect] = []
+        for _ in range(len(self.spec.states) + 1):  # bounded: each pass either settles or enters a state
+            if self.state is None or self.state == SAFE_STOP:
+                return effects
+            state: StateSpec = self.spec.states[self.state]
+            changed = False
+            for index, rule in enumerate(state.rules):
+                if not self.holds(rule.condition):
+                    self.armed[index] = True
+                    continue
+                if not self.armed[index]:
+                    continue
+                self.armed[index] = False
+                effects += self._run(rule.actions)
+                if rule.target:
+                    target = self.last_state if rule.target == LAST_STATE else rule.target
+                    if target is None or target == SAFE_STOP:
+                        target = self.spec.initial
+                    reason = f"{rule.condition} in {self.state}"
+                    effects += self._switch(
+                        target,
+                        str(rule.condition),
+                        reason,
+                        consumed=None if rule.condition.name == "always" else rule.condition.key,
+                    )
+                    changed = True
+                    break
+            if not changed:
+                return effects
+        return effects
+
+    def _switch(
+        self, name: str, trigger: str, reason: str, consumed: tuple[str, str, str] | None = None
+    ) -> list[Effect]:
+        state = self.spec.states[name]
+        previous = self.state
+        if previous is not None:
+            self.last_state = previous
+        self.state = name
+        self.epoch += 1
+        self.failed = set()
+        self.armed = [rule.condition.key != consumed for rule in state.rules]
+        return [Transition(previous, name, trigger, reason), *self._run(state.entry)]

@@ -1,0 +1,282 @@
+"""The orchestrator service: loads the FSM file, checks it against the modules, and runs it on Zenoh.
+
+Conditions arrive on ``<service>/condition/<name>``; entry and rule actions
+go out as action queries, one at a time, in order, on the node's own
+thread; the state goes out on ``orchestrator/state`` (every transition and
+once a second) and ``orchestrator/transition``. The e-stop key, the stop
+button and the liveliness of every module the file uses are watched: any
+of them sends the machine to ``safe_stop`` and engages the e-stop; the
+``resume`` action leaves it.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import zenoh
+from pydantic import Field, JsonValue
+
+from schemas import keys
+from schemas.catalog import CONDITIONS, Params
+from schemas.messages import Buttons, ConditionEvent, EStop, FsmState, FsmTransition
+from services.common.client import ServiceClient
+from services.common.errors import ActionError, ActionFailed, ActionUnavailable, StartupError
+from services.common.node import Node
+from services.common.service import Flag, service_main
+from services.orchestrator.builtins import SAFE_STOP
+from services.orchestrator.checker import FsmSpec, Library, check
+from services.orchestrator.fsmfile import FsmFileError, read
+from services.orchestrator.machine import EStopCommand, LogLine, Machine, RunAction, Transition
+from services.orchestrator.settings import OrchestratorSettings
+
+NAME = "orchestrator"
+log = logging.getLogger(__name__)
+
+
+class ResumeParams(Params):
+    """Leave safe_stop."""
+
+    state: str | None = Field(default=None, max_length=64, description="default: the interrupted state")
+
+
+class NotReady(ActionError):
+    """The modules the file needs did not come up, or their registries refuse the file."""
+
+    code = "modules_not_ready"
+
+
+def condition_defaults() -> dict[tuple[str, str], dict[str, Any]]:
+    """Default arguments of parameterised conditions (``near_target()`` means 5 m)."""
+    return {
+        (c.service, c.name): {k: f.default for k, f in c.params.model_fields.items() if f.default is not None}
+        for c in CONDITIONS
+    }
+
+
+class Orchestrator:
+    """Feeds the machine from Zenoh and carries out its effects."""
+
+    def __init__(self, node: Node, settings: OrchestratorSettings, spec: FsmSpec, library: Library) -> None:
+        self.node, self.settings, self.spec = node, settings, spec
+        self.machine = Machine(spec, library.thresholds, condition_defaults())
+        self.client = ServiceClient(node.session, robot=node.robot, caller=NAME)
+        self.events: queue.Queue[tuple[str, Any]] = queue.Queue()
+        self.state_pub = node.publisher(keys.FSM_STATE)
+        self.transition_pub = node.publisher(keys.FSM_TRANSITION)
+        self.estop_pub = node.publisher(keys.ESTOP)
+        self.alive: set[str] = set()
+        self.lock = threading.Lock()
+        self.last_reason = ""
+
+    def now_s(self) -> float:
+        return self.node.clock.now_ns() / 1e9
+
+    # ------------------------------------------------------------------ inputs (Zenoh threads)
+
+    def on_condition(self, event: ConditionEvent, service: str) -> None:
+        self.events.put(("condition", (service, event)))
+
+    def on_buttons(self, message: Buttons) -> None:
+        self.events.put(("buttons", message))
+
+    def on_estop(self, message: EStop) -> None:
+        if message.engaged and message.source != NAME:
+            self.events.put(("safe_stop", f"e-stop from {message.source}: {message.reason}".strip(": ")))
+
+    def on_liveliness(self, sample: zenoh.Sample) -> None:
+        service = str(sample.key_expr).split("/")[-2]
+        if service not in self.spec.services:
+            return
+        if sample.kind == zenoh.SampleKind.DELETE:
+            self.alive.discard(service)
+            self.events.put(("safe_stop", f"lost the {service} service (liveliness token gone)"))
+        else:
+            self.alive.add(service)
+
+    # ------------------------------------------------------------------ effects
+
+    def apply(self, effects: list[Any]) -> None:
+        for effect in effects:
+            if isinstance(effect, Transition):
+                self.last_reason = effect.reason
+                header = self.node.header()
+                self.transition_pub.put(
+                    FsmTransition(
+                        header=header,
+                        from_state=effect.from_state,
+                        to_state=effect.to_state,
+                        trigger=effect.trigger[:256],
+                        reason=effect.reason[:512],
+                    )
+                )
+                self.publish_state()
+                log.info("%s -> %s (%s)", effect.from_state, effect.to_state, effect.reason)
+            elif isinstance(effect, EStopCommand):
+                self.estop_pub.put(
+                    EStop(header=self.node.header(), engaged=effect.engaged, source=NAME, reason=effect.reason[:512])
+                )
+                if effect.engaged and "motion" in self.alive:
+                    self.events.put(("stop_motion", None))
+            elif isinstance(effect, LogLine):
+                log.info("fsm: %s", effect.message)
+            elif isinstance(effect, RunAction):
+                self.events.put(("action", effect))
+
+    def publish_state(self) -> None:
+        machine = self.machine
+        if machine.state is None:
+            return
+        self.state_pub.put(
+            FsmState(
+                header=self.node.header(),
+                state=machine.state,
+                last_state=machine.last_state,
+                mission=self.spec.path[-256:],
+                reason=self.last_reason[:512],
+            )
+        )
+
+    def run_action(self, effect: RunAction) -> None:
+        if effect.epoch != self.machine.epoch:
+            return  # the state it belonged to is gone
+        ref = effect.ref
+        try:
+            self.client.call(
+                ref.service, ref.name, dict(ref.args), timeout_s=self.settings.orchestrator.action_timeout_s
+            )
+            ok, message = True, ""
+        except (ActionFailed, ActionUnavailable) as error:
+            ok, message = False, str(error)
+            self.node.counters.add("actions_failed")
+            log.warning("action %s (%s.%s) failed: %s", ref.alias, ref.service, ref.name, message)
+        self.apply(self.machine.action_result(effect, ok=ok, message=message, now_s=self.now_s()))
+
+    # ------------------------------------------------------------------ the loop
+
+    def loop(self, stop: threading.Event) -> None:
+        """Start the machine, then serve events until the node stops."""
+        self.apply(self.machine.start(self.now_s()))
+        next_tick = time.monotonic()
+        while not stop.is_set():
+            try:
+                kind, value = self.events.get(timeout=0.05)
+            except queue.Empty:
+                kind, value = "tick", None
+            now = self.now_s()
+            if kind == "condition":
+                service, event = value
+                self.apply(
+                    self.machine.condition(
+                        service, event.condition, active=event.active, values=dict(event.values), now_s=now
+                    )
+                )
+            elif kind == "buttons":
+                self.apply(self.machine.buttons_pressed(start=value.start, stop=value.stop, now_s=now))
+            elif kind == "safe_stop":
+                self.apply(self.machine.safe_stop(value, now_s=now))
+            elif kind == "stop_motion":
+                try:
+                    self.client.call("motion", "stop", timeout_s=self.settings.orchestrator.action_timeout_s)
+                except (ActionFailed, ActionUnavailable) as error:
+                    log.warning("could not stop motion: %s", error)
+            elif kind == "action":
+                self.run_action(value)
+            elif kind == "resume":
+                state, done = value
+                try:
+                    self.apply(self.machine.resume(state, now_s=now))
+                    done.put(None)
+                except ValueError as error:
+                    done.put(error)
+            if time.monotonic() >= next_tick:
+                next_tick = time.monotonic() + self.settings.orchestrator.tick_period_s
+                self.apply(self.machine.tick(now))
+
+
+def _forward(orchestrator: Orchestrator, service: str) -> Callable[[ConditionEvent], None]:
+    def on_event(event: ConditionEvent) -> None:
+        orchestrator.on_condition(event, service)
+
+    return on_event
+
+
+def wait_for_modules(node: Node, spec: FsmSpec, timeout_s: float) -> list[Any]:
+    """Registries of every module the file uses, once all are alive; ``NotReady`` after ``timeout_s``."""
+    client = ServiceClient(node.session, robot=node.robot, caller=NAME)
+    deadline = time.monotonic() + timeout_s
+    missing = set(spec.services)
+    while missing and time.monotonic() < deadline:
+        missing -= client.alive(timeout_s=0.5)
+        if missing:
+            time.sleep(0.2)
+    if missing:
+        raise NotReady(f"no liveliness from {', '.join(sorted(missing))} within {timeout_s:g} s")
+    return [client.registry(service, timeout_s=2.0) for service in sorted(spec.services)]
+
+
+def build(node: Node, settings: OrchestratorSettings) -> None:
+    """Load and check the file (off-line, then against the live registries), then declare everything."""
+    table = settings.orchestrator
+    try:
+        spec = check(read(table.fsm))
+        library = Library.offline()
+        if table.check_registries and spec.services:
+            log.info("waiting for %s", ", ".join(sorted(spec.services)))
+            registries = wait_for_modules(node, spec, table.startup_timeout_s)
+            library = Library.online(registries)
+            spec = check(read(table.fsm), library)
+    except FsmFileError as error:
+        raise StartupError(f"\n{error}") from None
+    except (NotReady, ActionUnavailable) as error:
+        raise StartupError(f"{table.fsm}: {error}") from None
+    orchestrator = Orchestrator(node, settings, spec, library)
+    node.subscribe(keys.BUTTONS, orchestrator.on_buttons)
+    node.subscribe(keys.ESTOP, orchestrator.on_estop)
+    for service in sorted(spec.services):
+        node.subscribe(keys.CONDITION, _forward(orchestrator, service), service=service)
+    orchestrator.alive |= set(spec.services)
+    node.session.liveliness().declare_subscriber(keys.ALIVE.pattern(robot=node.robot), orchestrator.on_liveliness)
+    node.every(1.0, lambda _now: orchestrator.publish_state(), name="state")
+
+    def resume(params: ResumeParams) -> dict[str, JsonValue]:
+        if orchestrator.machine.state != SAFE_STOP:
+            raise ActionError(f"the machine is in {orchestrator.machine.state}, not in safe_stop", code="not_stopped")
+        done: queue.Queue[Exception | None] = queue.Queue()
+        orchestrator.events.put(("resume", (params.state, done)))
+        outcome = done.get(timeout=5.0)
+        if outcome is not None:
+            raise ActionError(str(outcome), code="bad_state")
+        return {"state": orchestrator.machine.state}
+
+    def state(_params: Params) -> dict[str, JsonValue]:
+        machine = orchestrator.machine
+        return {
+            "state": machine.state,
+            "last_state": machine.last_state,
+            "mission": spec.path,
+            "timers": dict(machine.timers),
+            "counters": dict(machine.counters),
+        }
+
+    def stop(_params: Params) -> dict[str, JsonValue]:
+        orchestrator.events.put(("safe_stop", "safe stop requested by an operator"))
+        return {"state": SAFE_STOP}
+
+    node.action("resume", resume, params=ResumeParams, description="Leave safe_stop (to a state, or where it was).")
+    node.action("state", state, description="Current and previous state, timers and counters.")
+    node.action("safe_stop", stop, description="Go to safe_stop now, with the motors stopped.")
+    node.worker(orchestrator.loop, name="fsm")
+    log.info("mission %s: %d states, initial %s", table.fsm, len(spec.states), spec.initial)
+
+
+FLAGS = {"--fsm": Flag("orchestrator.fsm", str, "FSM description file (default fsm/robomagellan.fsm)")}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the orchestrator service."""
+    return service_main(NAME, OrchestratorSettings, build, argv, description=__doc__ or "", flags=FLAGS)

@@ -1,0 +1,29 @@
+"""Settings of the orchestrator (table ``[orchestrator]``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field
+
+from services.common.settings import CommonSettings, Section
+
+DEFAULT_FSM = Path(__file__).resolve().parents[2] / "fsm" / "robomagellan.fsm"
+
+
+class OrchestratorTable(Section):
+    """The mission file and how patient the orchestrator is with modules."""
+
+    fsm: Path = Field(default=DEFAULT_FSM, description="FSM description file.")
+    action_timeout_s: float = Field(default=3.0, gt=0.0, le=60.0, description="Reply deadline of an action, s.")
+    startup_timeout_s: float = Field(
+        default=30.0, gt=0.0, le=600.0, description="How long to wait for the modules the file uses, s."
+    )
+    check_registries: bool = Field(default=True, description="Check the file against the live registries at start.")
+    tick_period_s: float = Field(default=0.1, gt=0.0, le=5.0, description="Timer resolution, s of the node clock.")
+
+
+class OrchestratorSettings(CommonSettings):
+    """Settings of ``magellan run orchestrator``."""
+
+    orchestrator: OrchestratorTable = Field(default_factory=OrchestratorTable)
