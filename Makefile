@@ -12,6 +12,7 @@ test: .venv/.magellan-lock
 bench: .venv/.magellan-lock
 	$(VENV)/python tests/bench/bench_runtime.py $(ARGS)
 	$(VENV)/python tests/bench/bench_simulator.py $(ARGS)
+	$(VENV)/python tests/bench/bench_localization.py $(ARGS)
 
 lint: .venv/.magellan-lock
 	$(VENV)/ruff check . && $(VENV)/ruff format --check . && $(VENV)/mypy .

@@ -261,6 +261,7 @@ class Noise(Model):
     gps_sigma_m: NonNegative = 2.0
     gps_rate_hz: float = Field(default=5.0, ge=1.0, le=10.0)
     gps_bias_walk_m_per_sqrt_s: NonNegative = 0.05
+    gps_bias_time_constant_s: float = Field(default=60.0, gt=0.0, le=1e6, description="Pull-back of the bias walk.")
     gps_latency_s: NonNegative = 0.1
     gps_dropout_probability: float = Field(default=0.0, ge=0.0, le=1.0)
     gps_jump_probability: float = Field(default=0.0, ge=0.0, le=1.0)
@@ -279,7 +280,7 @@ class Noise(Model):
 class Course(Model):
     """A simulated RoboMagellan course: map, mission, hidden obstacles, terrain, noise."""
 
-    schema_version: ClassVar[int] = 2
+    schema_version: ClassVar[int] = 3
 
     name: Name
     description: str = Field(default="", max_length=2048)

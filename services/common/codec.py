@@ -60,6 +60,11 @@ class Counters:
         with self._lock:
             return self._counts[name]
 
+    def set(self, name: str, value: int) -> None:
+        """Set ``name`` (a count kept elsewhere, mirrored into health)."""
+        with self._lock:
+            self._counts[name] = value
+
     def snapshot(self) -> dict[str, int]:
         """A copy of every counter."""
         with self._lock:

@@ -21,7 +21,7 @@ import numpy as np
 import pymap3d
 from numpy.typing import NDArray
 
-from schemas.files import FileError, GeoPoint, MapGeoreference, load_file
+from schemas.files import Course, FileError, GeoPoint, MapGeoreference, load_file
 
 
 @dataclass(frozen=True)
@@ -170,3 +170,10 @@ def load_map(path: Path | str, origin: GeoPoint) -> GeoMap:
         raise FileError(image_path, None, "not a readable image (PNG, JPEG or similar expected)")
     corner_x, corner_y = geodetic_to_enu(georef.origin.latitude_deg, georef.origin.longitude_deg, origin)
     return GeoMap(georef, np.asarray(image, dtype=np.uint8), origin, corner_x, corner_y)
+
+
+def load_course(path: Path | str) -> tuple[Course, GeoMap]:
+    """A course file and its map; ``FileError`` with file and line if either is bad."""
+    path = Path(path)
+    course = load_file(path, Course)
+    return course, load_map(path.parent / course.map, course.origin)

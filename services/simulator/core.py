@@ -18,17 +18,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from schemas import keys
 from schemas.base import Header, Vector3
-from schemas.files import Course, load_file
+from schemas.files import Course
 from schemas.keys import KeySpec
 from schemas.messages import Bumper, Buttons, Clock, GroundTruth
-from services.common.geomap import GeoMap, load_map
+from services.common.geomap import GeoMap
 from services.executive.controller import ExecutiveParams, SpeedController
 from services.executive.mrac import MracParams, PlantParams, body_velocity
 from services.simulator.camera import Camera
@@ -49,13 +48,6 @@ class Output:
     spec: KeySpec
     message: Any
     jpeg: bytes | None = None
-
-
-def load_course(path: Path | str) -> tuple[Course, GeoMap]:
-    """The course file and its map; ``FileError`` with file and line if either is bad."""
-    path = Path(path)
-    course = load_file(path, Course)
-    return course, load_map(path.parent / course.map, course.origin)
 
 
 class Simulation:

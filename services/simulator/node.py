@@ -20,9 +20,10 @@ from pydantic import BaseModel, JsonValue
 from schemas import keys
 from schemas.catalog import Press
 from services.common.errors import ActionError
+from services.common.geomap import load_course
 from services.common.node import Node
 from services.common.service import Flag, service_main
-from services.simulator.core import Simulation, load_course
+from services.simulator.core import Simulation
 from services.simulator.settings import SimulatorSettings
 
 NAME = "simulator"

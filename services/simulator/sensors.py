@@ -58,7 +58,7 @@ def sonar_layout(length_m: float, width_m: float) -> tuple[SonarMount, ...]:
 
 @dataclass
 class GpsModel:
-    """A GNSS receiver: white noise, a wandering bias, latency, dropouts and multipath jumps."""
+    """A GNSS receiver: white noise, a wandering (Gauss-Markov) bias, latency, dropouts and multipath jumps."""
 
     noise: Noise
     origin: GeoPoint
@@ -85,9 +85,11 @@ class GpsModel:
     def measure(self, t_s: float, stamp_ns: int, x: float, y: float, vx: float, vy: float, period_s: float) -> None:
         """Take a fix of the true state at ``t_s``; it is delivered ``gps_latency_s`` later (or never)."""
         n = self.noise
+        # first-order Gauss-Markov bias: a random walk pulled back with time constant tau (bounded, as a receiver's)
         walk = n.gps_bias_walk_m_per_sqrt_s * math.sqrt(period_s)
-        self.bias_x_m += float(self.rng.normal(0.0, walk))
-        self.bias_y_m += float(self.rng.normal(0.0, walk))
+        keep = math.exp(-period_s / n.gps_bias_time_constant_s)
+        self.bias_x_m = keep * self.bias_x_m + float(self.rng.normal(0.0, walk))
+        self.bias_y_m = keep * self.bias_y_m + float(self.rng.normal(0.0, walk))
         scripted_out, scripted_jump = self._scripted(t_s)
         if t_s >= self.outage_until_s and self.rng.random() < n.gps_dropout_probability:
             self.outage_until_s = t_s + float(self.rng.uniform(*RANDOM_OUTAGE_S))

@@ -20,9 +20,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
+from services.common.geomap import load_course  # noqa: E402
 from services.common.node import Node  # noqa: E402
 from services.common.settings import CommonSettings, load_settings  # noqa: E402
-from services.simulator.core import Simulation, load_course  # noqa: E402
+from services.simulator.core import Simulation  # noqa: E402
 from services.simulator.node import PUBLISHED  # noqa: E402
 from services.simulator.settings import BUILTIN_COURSE, SimulatorTable  # noqa: E402
 

@@ -13,8 +13,8 @@ import pytest
 from schemas import keys
 from schemas.base import Point2
 from schemas.files import Course, GpsJump, GpsOutage
-from services.common.geomap import geodetic_to_enu
-from services.simulator.core import Simulation, load_course
+from services.common.geomap import geodetic_to_enu, load_course
+from services.simulator.core import Simulation
 from services.simulator.settings import COURSES, SimulatorTable
 
 OPEN_FIELD = COURSES / "open_field.toml"

@@ -1,0 +1,5 @@
+import sys
+
+from services.localization.node import main
+
+sys.exit(main())

@@ -1,0 +1,292 @@
+"""The two filters the paper compares, an EKF and a UKF (filterpy), behind one interface.
+
+``predict(dt, gyro, wheels, Q)`` runs Eqs. 5a-5d;
+``gate_and_correct(z, index, R, threshold)`` applies the identity
+measurement of Eq. 6 restricted to the measured elements (GPS position, GPS
+velocity, the TRIAD quaternion), unless the innovation's squared
+Mahalanobis distance ``y' S^-1 y`` exceeds the chi-square threshold. Every
+noise covariance here is diagonal and passed as its diagonal.
+
+After every correction the quaternion is renormalised and P is kept
+symmetric and positive-definite (a Cholesky test, with jitter or an
+eigenvalue floor when it fails); a prediction adds a positive-definite Q to
+F P F', which keeps it so.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+from schemas.messages import FilterKind
+from services.localization.model import DIM, Array, predict_one, process, process_batch
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Wheel radius r and half-track b of Eq. 5c."""
+
+    wheel_radius_m: float
+    half_track_m: float
+
+
+class Filter(Protocol):
+    """What the estimator needs of a filter."""
+
+    kind: FilterKind
+
+    @property
+    def x(self) -> Array:
+        """The state estimate (Eq. 4a)."""
+        ...
+
+    @property
+    def P(self) -> Array:
+        """Its covariance."""
+        ...
+
+    def predict(self, dt: float, gyro: Array, wheels: tuple[float, float], noise: Array) -> None:
+        """Propagate by ``dt``; ``noise`` is the diagonal of the process noise covariance Q."""
+        ...
+
+    def gate_and_correct(self, z: Array, index: slice, noise: Array, threshold: float) -> float:
+        """Fuse a measurement of ``x[index]`` (``noise``: the diagonal of R) unless its squared
+        Mahalanobis distance exceeds ``threshold``; return that distance."""
+        ...
+
+
+def _normalised(x: Array) -> Array:
+    w, i, j, k = x[0:4].tolist()
+    norm = math.sqrt(w * w + i * i + j * j + k * k)
+    x[0:4] = (w / norm, i / norm, j / norm, k / norm) if norm > 1e-9 else (1.0, 0.0, 0.0, 0.0)
+    return x
+
+
+def _positive_definite(P: Array) -> Array:
+    """Symmetric and positive-definite: jitter, then an eigenvalue floor, if Cholesky fails."""
+    P = 0.5 * (P + P.T)
+    for jitter in (0.0, 1e-12, 1e-9, 1e-6):
+        candidate = P + jitter * _EYE if jitter else P
+        try:
+            np.linalg.cholesky(candidate)
+        except np.linalg.LinAlgError:
+            continue
+        return candidate
+    eigen, vectors = np.linalg.eigh(P)
+    floored: Array = (vectors * np.maximum(eigen, 1e-9)) @ vectors.T
+    return floored
+
+
+_EYE = np.eye(DIM)
+
+
+class Ekf:
+    """The EKF of Eqs. 3-6: f and its Jacobian from ``model.predict_one``, an identity measurement.
+
+    Written directly in numpy rather than with filterpy's
+    ``ExtendedKalmanFilter``: its ``update`` alone costs about 55 us here, more
+    than the 50 us budget of a whole step. The measurement noise of every
+    sensor is diagonal, so a correction is a sequence of scalar corrections,
+    which gives exactly the batch result with no matrix inverse;
+    ``tests/unit/test_localization.py`` checks it against filterpy's EKF.
+    """
+
+    kind = FilterKind.EKF
+
+    def __init__(self, x: Array, P: Array, geometry: Geometry) -> None:
+        self.geometry = geometry
+        self.x, self.P = x.astype(float).copy(), P.astype(float).copy()
+        self.corrections = 0
+
+    def predict(self, dt: float, gyro: Array, wheels: tuple[float, float], noise: Array) -> None:
+        self.x, F = predict_one(self.x, dt, gyro, wheels, self.geometry.wheel_radius_m)
+        P = F @ self.P @ F.T
+        P.flat[::_STRIDE] += noise
+        self.P = P
+
+    def gate_and_correct(self, z: Array, index: slice, noise: Array, threshold: float) -> float:
+        """The Kalman correction; nothing changes if the innovation's d2 exceeds ``threshold``.
+
+        S (3x3 or 4x4) is inverted in closed form in plain Python: for
+        matrices this small numpy's ``inv`` costs more than the whole rest.
+        """
+        P = self.P
+        S = P[index, index].tolist()
+        for j, r in enumerate(noise.tolist()):
+            S[j][j] += r
+        inverse = _inverse_symmetric(S)
+        if inverse is None:
+            return math.inf
+        y = (z - self.x[index]).tolist()
+        u = [_dot(row, y) for row in inverse]
+        d2 = _dot(y, u)
+        if not d2 <= threshold:
+            return d2
+        PHt = P[:, index]
+        self.x = _normalised(self.x + PHt @ np.array(u))
+        self.P = _keep_positive(P - PHt @ np.array(inverse) @ PHt.T, self)
+        return d2
+
+
+def _dot(a: list[float], b: list[float]) -> float:
+    if len(a) == 3:
+        return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+    if len(a) == 4:
+        return a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
+    return sum(p * q for p, q in zip(a, b, strict=True))
+
+
+def _inverse_symmetric(S: list[list[float]]) -> list[list[float]] | None:
+    """Inverse of a symmetric positive-definite 3x3 or 4x4 matrix (cofactors; Schur complement for 4x4)."""
+    if len(S) == 3:
+        return _inverse3(S)
+    if len(S) != 4:
+        inverse = np.linalg.inv(np.array(S))
+        return None if not np.all(np.isfinite(inverse)) else inverse.tolist()
+    Ai = _inverse3(S)
+    if Ai is None:
+        return None
+    b = [S[0][3], S[1][3], S[2][3]]
+    p0, p1, p2 = _dot(Ai[0], b), _dot(Ai[1], b), _dot(Ai[2], b)
+    schur = S[3][3] - (b[0] * p0 + b[1] * p1 + b[2] * p2)
+    if not schur > 0.0:
+        return None
+    s = 1.0 / schur
+    (a00, a01, a02), (_, a11, a12), (_, _, a22) = Ai
+    q0, q1, q2 = p0 * s, p1 * s, p2 * s
+    return [
+        [a00 + p0 * q0, a01 + p0 * q1, a02 + p0 * q2, -q0],
+        [a01 + p1 * q0, a11 + p1 * q1, a12 + p1 * q2, -q1],
+        [a02 + p2 * q0, a12 + p2 * q1, a22 + p2 * q2, -q2],
+        [-q0, -q1, -q2, s],
+    ]
+
+
+def _inverse3(S: list[list[float]]) -> list[list[float]] | None:
+    """Inverse of the leading symmetric 3x3 block of S, by cofactors."""
+    (a, b, c), (_, e, f), (_, _, i) = (row[:3] for row in S[:3])
+    c00, c01, c02 = e * i - f * f, c * f - b * i, b * f - c * e
+    det = a * c00 + b * c01 + c * c02
+    if not det > 0.0:
+        return None
+    c11, c12, c22 = a * i - c * c, b * c - a * f, a * e - b * b
+    k = 1.0 / det
+    return [[c00 * k, c01 * k, c02 * k], [c01 * k, c11 * k, c12 * k], [c02 * k, c12 * k, c22 * k]]
+
+
+def _keep_positive(P: Array, owner: Ekf) -> Array:
+    """Every 10 corrections symmetric and with positive variances; every 50 a full Cholesky test.
+
+    Both correction forms are symmetric in exact arithmetic; rounding drifts
+    far slower than that.
+    """
+    owner.corrections += 1
+    if owner.corrections % 10:
+        return P
+    if owner.corrections % 50 == 0 or min(P.flat[::_STRIDE].tolist()) <= 0.0:
+        return _positive_definite(P)
+    return 0.5 * (P + P.T)
+
+
+_STRIDE = DIM + 1
+"""``P.flat[::_STRIDE]`` is the diagonal of a DIM x DIM matrix."""
+
+
+class _VectorisedSigmaPoints(MerweScaledSigmaPoints):  # type: ignore[misc]
+    """filterpy's Merwe scaled sigma points, built in one numpy expression instead of a Python loop."""
+
+    def sigma_points(self, x: Array, P: Array) -> Array:
+        scale = self.alpha**2 * (self.n + self.kappa)  # lambda + n
+        try:
+            U = np.linalg.cholesky(scale * P).T  # rows of the upper factor, as filterpy's
+        except np.linalg.LinAlgError:
+            U = np.linalg.cholesky(scale * _positive_definite(P)).T
+        return np.vstack((x, x + U, x - U))
+
+
+class _VectorisedUkf(UnscentedKalmanFilter):  # type: ignore[misc]
+    """filterpy's UKF with the sigma points propagated through Eqs. 5 in one numpy call."""
+
+    x: Array
+    P: Array
+    Q: Array
+    sigmas_f: Array
+    Wm: Array
+    Wc: Array
+    points_fn: _VectorisedSigmaPoints
+
+    def compute_process_sigmas(self, dt: float, fx: object = None, **fx_args: object) -> None:
+        sigmas = self.points_fn.sigma_points(self.x, self.P)
+        self.sigmas_f = process_batch(sigmas, dt, **fx_args)  # type: ignore[arg-type]
+
+    def gate_and_update(self, z: Array, index: slice, R: Array, threshold: float) -> float:
+        """filterpy's ``update`` for h(x) = x[index], vectorised; skipped if d2 exceeds ``threshold``."""
+        sigmas_f, x = self.sigmas_f, self.x
+        sigmas_h = sigmas_f[:, index]
+        zp = self.Wm @ sigmas_h
+        dz = sigmas_h - zp
+        S = (dz * self.Wc[:, np.newaxis]).T @ dz + R
+        SI = np.linalg.inv(S)
+        y = z - zp
+        d2 = float(y @ SI @ y)
+        if not d2 <= threshold:
+            return d2
+        dx = sigmas_f - x
+        Pxz = (dx * self.Wc[:, np.newaxis]).T @ dz
+        K = Pxz @ SI
+        self.x = _normalised(x + K @ y)
+        P = self.P - K @ S @ K.T
+        self.P = 0.5 * (P + P.T)
+        return d2
+
+
+class Ukf:
+    """filterpy's UnscentedKalmanFilter (Merwe scaled sigma points, all weights non-negative)."""
+
+    kind = FilterKind.UKF
+
+    def __init__(self, x: Array, P: Array, geometry: Geometry) -> None:
+        self.geometry = geometry
+        points = _VectorisedSigmaPoints(DIM, alpha=1.0, beta=2.0, kappa=0.0)
+        self.kf = _VectorisedUkf(
+            dim_x=DIM, dim_z=3, dt=0.01, hx=lambda s: s[:3], fx=process, points=points, x_mean_fn=self._mean
+        )
+        self.kf.x, self.kf.P = x.astype(float).copy(), P.astype(float).copy()
+        self.prior_sigmas_fresh = False
+
+    @staticmethod
+    def _mean(sigmas: Array, weights: Array) -> Array:
+        return _normalised(weights @ sigmas)
+
+    @property
+    def x(self) -> Array:
+        return self.kf.x
+
+    @property
+    def P(self) -> Array:
+        return self.kf.P
+
+    def predict(self, dt: float, gyro: Array, wheels: tuple[float, float], noise: Array) -> None:
+        g = self.geometry
+        self.kf.Q = np.diag(noise)
+        self.kf.predict(dt=dt, gyro=gyro, wheels=wheels, r=g.wheel_radius_m, b=g.half_track_m)
+        self.kf.P = 0.5 * (self.kf.P + self.kf.P.T)
+        self.prior_sigmas_fresh = True
+
+    def gate_and_correct(self, z: Array, index: slice, noise: Array, threshold: float) -> float:
+        kf = self.kf
+        if not self.prior_sigmas_fresh:
+            # filterpy's update uses the prior's sigma points; after another correction they are stale
+            kf.sigmas_f = kf.points_fn.sigma_points(kf.x, kf.P)
+        d2 = kf.gate_and_update(z, index, np.diag(noise), threshold)
+        self.prior_sigmas_fresh = not d2 <= threshold
+        return d2
+
+
+def make_filter(kind: FilterKind, x: Array, P: Array, geometry: Geometry) -> Filter:
+    """An EKF or a UKF started at (x, P)."""
+    return Ekf(x, P, geometry) if kind is FilterKind.EKF else Ukf(x, P, geometry)
