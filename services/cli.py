@@ -105,6 +105,39 @@ def sim(
     raise typer.Exit(2)
 
 
+@app.command("plan")
+def plan_offline(
+    course: Annotated[Path | None, typer.Option(help="course file (default: the built-in course)")] = None,
+    output: Annotated[Path, typer.Option("-o", "--output", help="PNG to draw the plan to")] = Path("plan.png"),
+    planner: Annotated[str, typer.Option(help="rrt, rrtconnect, rrtstar or informed_rrtstar")] = "rrt",
+) -> None:
+    """Plan the course off-line (cone order, each leg) and draw map, configuration space, trees and route."""
+    # imported here: OMPL and OpenCV would slow every other command's start
+    from schemas.files import FileError  # noqa: PLC0415
+    from services.planner.offline import plan_course  # noqa: PLC0415
+    from services.planner.planning import PlanFailure  # noqa: PLC0415
+    from services.planner.settings import PlannerTable  # noqa: PLC0415
+    from services.simulator.settings import BUILTIN_COURSE  # noqa: PLC0415
+
+    try:
+        found = plan_course(course or BUILTIN_COURSE, PlannerTable(planner=planner), output)
+    except FileError as error:
+        errors.print(str(error), markup=False, highlight=False)
+        raise typer.Exit(1) from None
+    except (PlanFailure, ValueError) as error:
+        errors.print(f"[red]{error}[/red]")
+        raise typer.Exit(1) from None
+    table = Table(title=f"cone order: {' -> '.join(found.order.cones)}")
+    for column in ("leg to", "length m", "segments", "plan ms"):
+        table.add_column(column, justify="right")
+    for name, leg in found.legs:
+        table.add_row(
+            name, f"{leg.length_m:.1f}", str(len(leg.waypoints) - 1), f"{1000 * (leg.solve_s + leg.simplify_s):.0f}"
+        )
+    console.print(table)
+    console.print(f"expected time {found.order.time_s:.0f} s, score {found.order.score_s:.0f} s; wrote {output}")
+
+
 @app.command()
 def router(
     listen: Annotated[list[str] | None, typer.Option("--listen", "-l", help="endpoint(s) to listen on")] = None,

@@ -2,7 +2,12 @@
 
 Semantics (where the paper is silent, our choices):
 
-- Entering a state runs its entry actions in order, then evaluates its rules.
+- Entering a state runs its entry actions in order, then evaluates its
+  rules once every entry action of a module has answered (conditions that
+  arrive meanwhile are recorded, not evaluated): a module that clears a
+  condition while it serves the action (the planner's route_ready when it
+  starts a new plan, motion's route_done when it takes a new route) has
+  done so before the state's rules look at it.
 - A rule fires when its condition holds and is armed; it is disarmed when it
   fires and re-armed when its condition stops holding, so a level condition
   fires once per rising edge, and at entry if it already holds, unless it is
@@ -41,6 +46,8 @@ class RunAction:
     ref: Ref
     epoch: int
     """The state entry this belongs to: stale effects are skipped after a transition."""
+    entry: int | None = None
+    """Its index among the state's entry actions; None for a rule's action."""
 
 
 @dataclass(frozen=True)
@@ -101,6 +108,8 @@ class Machine:
         self.counters: dict[str, int] = {}
         self.failed: set[str] = set()
         self.armed: list[bool] = []
+        self.awaiting: set[int] = set()
+        """Indices of this state's entry actions that have not answered yet."""
         self.now_s = 0.0
 
     # ------------------------------------------------------------------ inputs
@@ -127,9 +136,12 @@ class Machine:
     def action_result(self, effect: RunAction, *, ok: bool, message: str, now_s: float) -> list[Effect]:
         """The outcome of a ``RunAction``; a failure raises ``action_failed``."""
         self.now_s = now_s
-        if ok or effect.epoch != self.epoch:
+        if effect.epoch != self.epoch:
             return []
-        self.failed.add(effect.ref.alias)
+        if effect.entry is not None:
+            self.awaiting.discard(effect.entry)
+        if not ok:
+            self.failed.add(effect.ref.alias)
         return self._evaluate()
 
     def tick(self, now_s: float) -> list[Effect]:
@@ -148,6 +160,7 @@ class Machine:
         previous = self.state
         self.last_state, self.state = self.state, SAFE_STOP
         self.epoch += 1
+        self.awaiting = set()
         return [EStopCommand(True, reason), Transition(previous, SAFE_STOP, "safety", reason)]
 
     def resume(self, state: str | None, *, now_s: float) -> list[Effect]:
@@ -168,11 +181,13 @@ class Machine:
     def _enter(self, name: str, *, trigger: str, reason: str) -> list[Effect]:
         return self._switch(name, trigger, reason) + self._evaluate()
 
-    def _run(self, refs: tuple[Ref, ...]) -> list[Effect]:
+    def _run(self, refs: tuple[Ref, ...], *, entry: bool = False) -> list[Effect]:
         effects: list[Effect] = []
-        for ref in refs:
+        for index, ref in enumerate(refs):
             if not ref.builtin:
-                effects.append(RunAction(ref, self.epoch))
+                effects.append(RunAction(ref, self.epoch, index if entry else None))
+                if entry:
+                    self.awaiting.add(index)
                 continue
             args = ref.args
             if ref.name == "timer_start":
@@ -222,7 +237,7 @@ class Machine:
     def _evaluate(self) -> list[Effect]:
         effects: list[Effect] = []
         for _ in range(len(self.spec.states) + 1):  # bounded: each pass either settles or enters a state
-            if self.state is None or self.state == SAFE_STOP:
+            if self.state is None or self.state == SAFE_STOP or self.awaiting:
                 return effects
             state: StateSpec = self.spec.states[self.state]
             changed = False
@@ -262,4 +277,5 @@ class Machine:
         self.epoch += 1
         self.failed = set()
         self.armed = [rule.condition.key != consumed for rule in state.rules]
-        return [Transition(previous, name, trigger, reason), *self._run(state.entry)]
+        self.awaiting = set()
+        return [Transition(previous, name, trigger, reason), *self._run(state.entry, entry=True)]

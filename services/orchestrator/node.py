@@ -154,7 +154,35 @@ class Orchestrator:
             ok, message = False, str(error)
             self.node.counters.add("actions_failed")
             log.warning("action %s (%s.%s) failed: %s", ref.alias, ref.service, ref.name, message)
+        self._record_pending_conditions()
         self.apply(self.machine.action_result(effect, ok=ok, message=message, now_s=self.now_s()))
+
+    def _record_pending_conditions(self) -> None:
+        """Give the machine the condition events that arrived while an action ran, before its result.
+
+        A module publishes what its action changed before it replies; the
+        machine only records them while it waits for entry actions, so they
+        are in place when the last reply lets it evaluate.
+        """
+        keep = []
+        while True:
+            try:
+                kind, value = self.events.get_nowait()
+            except queue.Empty:
+                break
+            if kind == "condition":
+                self._condition(value)
+            else:
+                keep.append((kind, value))
+        for item in keep:
+            self.events.put(item)
+
+    def _condition(self, value: tuple[str, ConditionEvent]) -> None:
+        service, event = value
+        self.apply(
+            self.machine.condition(service, event.condition, active=event.active, values=dict(event.values),
+                                   now_s=self.now_s())
+        )  # fmt: skip
 
     # ------------------------------------------------------------------ the loop
 
@@ -169,12 +197,7 @@ class Orchestrator:
                 kind, value = "tick", None
             now = self.now_s()
             if kind == "condition":
-                service, event = value
-                self.apply(
-                    self.machine.condition(
-                        service, event.condition, active=event.active, values=dict(event.values), now_s=now
-                    )
-                )
+                self._condition(value)
             elif kind == "buttons":
                 self.apply(self.machine.buttons_pressed(start=value.start, stop=value.stop, now_s=now))
             elif kind == "safe_stop":

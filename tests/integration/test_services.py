@@ -11,9 +11,13 @@ import signal
 import pytest
 
 from services import catalog
+from services.simulator.settings import BUILTIN_COURSE
 from tests.integration.harness import Hub
 
-ALONE = {"orchestrator": {"MAGELLAN_ORCHESTRATOR__CHECK_REGISTRIES": "false"}}
+ALONE = {
+    "orchestrator": {"MAGELLAN_ORCHESTRATOR__CHECK_REGISTRIES": "false"},
+    "planner": {"MAGELLAN_PLANNER__COURSE": str(BUILTIN_COURSE)},
+}
 """Settings that let a service start with no other module running."""
 
 CASES = [(name, f"services.{name}") for name in catalog.available()] + [("probe", "tests.integration.probe_service")]

@@ -199,8 +199,47 @@ def kinds(effects) -> list[str]:
     return out
 
 
-def test_interpreter_runs_entry_actions_and_rules() -> None:
+class Answering:
+    """A machine whose modules answer every entry action at once, successfully (the effects include theirs)."""
+
+    def __init__(self, fsm: Machine) -> None:
+        self.fsm = fsm
+
+    def __getattr__(self, name: str):
+        target = getattr(self.fsm, name)
+        if not callable(target):
+            return target
+
+        def call(*args, **kwargs):
+            return self._answer(target(*args, **kwargs))
+
+        return call
+
+    def _answer(self, effects: list) -> list:
+        out = []
+        for effect in effects:
+            out.append(effect)
+            if isinstance(effect, RunAction) and effect.entry is not None:
+                out += self._answer(self.fsm.action_result(effect, ok=True, message="", now_s=self.fsm.now_s))
+        return out
+
+
+def test_rules_wait_for_the_entry_actions_to_answer() -> None:
     fsm = machine()
+    stop = fsm.start(0.0)[-1]
+    fsm.action_result(stop, ok=True, message="", now_s=0.0)
+    effects = fsm.buttons_pressed(start=True, stop=False, now_s=1.0)
+    plan = effects[-1]
+    assert isinstance(plan, RunAction) and plan.entry == 0
+    # route_ready still holds from an earlier plan: it is recorded, not evaluated, while plan_route runs
+    assert fsm.condition("planner", "route_ready", active=True, values={}, now_s=1.1) == []
+    assert fsm.condition("planner", "route_ready", active=False, values={}, now_s=1.2) == []
+    assert kinds(fsm.action_result(plan, ok=True, message="", now_s=1.3)) == []
+    assert kinds(fsm.condition("planner", "route_ready", active=True, values={}, now_s=1.4))[:1] == ["-> driving"]
+
+
+def test_interpreter_runs_entry_actions_and_rules() -> None:
+    fsm = Answering(machine())
     assert kinds(fsm.start(0.0)) == ["-> idle", "run motion.stop"]
     assert kinds(fsm.buttons_pressed(start=True, stop=False, now_s=1.0)) == ["-> planning", "run planner.plan_route"]
     assert kinds(fsm.condition("planner", "route_ready", active=True, values={}, now_s=2.0)) == [
@@ -238,7 +277,7 @@ EDGES = """\
 
 
 def test_rules_fire_on_rising_edges_and_last_state_returns() -> None:
-    fsm = Machine(spec_of(EDGES))
+    fsm = Answering(Machine(spec_of(EDGES)))
     fsm.start(0.0)
     assert kinds(fsm.condition("planner", "route_ready", active=True, values={}, now_s=0.1)) == ["log ready"]
     # a level condition fires once per rising edge, not on every report
@@ -256,7 +295,7 @@ def test_rules_fire_on_rising_edges_and_last_state_returns() -> None:
 
 
 def test_timers_and_counters() -> None:
-    fsm = machine()
+    fsm = Answering(machine())
     fsm.start(0.0)
     fsm.buttons_pressed(start=True, stop=False, now_s=0.0)
     fsm.buttons_pressed(start=False, stop=False, now_s=0.5)
@@ -270,7 +309,9 @@ def test_timers_and_counters() -> None:
 
 def test_a_failed_entry_action_raises_action_failed() -> None:
     fsm = machine()
-    fsm.start(0.0)
+    for effect in fsm.start(0.0):
+        if isinstance(effect, RunAction):
+            fsm.action_result(effect, ok=True, message="", now_s=0.0)
     effects = fsm.buttons_pressed(start=True, stop=False, now_s=0.0)
     fsm.buttons_pressed(start=False, stop=False, now_s=0.1)
     plan = next(e for e in effects if isinstance(e, RunAction))
@@ -280,7 +321,7 @@ def test_a_failed_entry_action_raises_action_failed() -> None:
 
 
 def test_safe_stop_from_any_state_and_explicit_resume() -> None:
-    fsm = machine()
+    fsm = Answering(machine())
     fsm.start(0.0)
     fsm.buttons_pressed(start=True, stop=False, now_s=0.0)
     fsm.condition("planner", "route_ready", active=True, values={}, now_s=0.1)

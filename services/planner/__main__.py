@@ -1,0 +1,5 @@
+import sys
+
+from services.planner.node import main
+
+sys.exit(main())

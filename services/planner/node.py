@@ -1,0 +1,245 @@
+"""The planner service: geo-referenced cost map, OMPL routes, the cone order (paper Section 5.5).
+
+Plans from the latest pose on ``state/pose`` to a cone, a point, or the
+next cone of the order, and publishes the route as ENU line segments on
+``plan/route``. Obstacles met on the way (``add_obstacle``, from motion)
+go into the local layer and trigger a replan of the current goal.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pydantic import JsonValue
+
+from schemas import keys
+from schemas.base import Point2
+from schemas.catalog import AddObstacle, PlanRoute, SetMap
+from schemas.files import GeoPoint, Mission, load_mission
+from schemas.messages import PoseWithCovariance, Route, Segment
+from services.common.errors import ActionError, StartupError
+from services.common.geomap import GeoMap, geodetic_to_enu, load_course, load_map
+from services.common.node import Node
+from services.common.service import Flag, service_main
+from services.planner.costmap import CostMap
+from services.planner.order import Order, Target, best_order
+from services.planner.planning import PlanFailure, Point, plan
+from services.planner.settings import PlannerSettings, PlannerTable
+
+NAME = "planner"
+log = logging.getLogger(__name__)
+
+
+class NoPose(ActionError):
+    code = "no_pose"
+
+
+class UnknownCone(ActionError):
+    code = "unknown_cone"
+
+
+@dataclass
+class Progress:
+    """The cones in ENU and the progress through the order."""
+
+    targets: list[Target]
+    order: Order | None = None
+    done: list[str] = field(default_factory=list)
+
+    def next_cone(self) -> str | None:
+        if self.order is None:
+            return None
+        left = [name for name in self.order.cones if name not in self.done]
+        return left[0] if left else None
+
+
+def load_world(table: PlannerTable) -> tuple[GeoPoint, GeoMap, Mission | None]:
+    """Origin, map and mission from the settings (a course file, or a map with an origin and a mission)."""
+    mission: Mission | None = None
+    if table.course is not None:
+        course, geomap = load_course(table.course)
+        origin, mission = course.origin, course.mission
+        if table.map is not None:
+            geomap = load_map(table.map, origin)
+    elif table.map is not None and table.origin is not None:
+        origin, geomap = table.origin, load_map(table.map, table.origin)
+    else:
+        raise StartupError("the planner needs a course file, or a map and an origin ([planner] course / map, origin)")
+    if table.mission is not None:
+        mission = load_mission(table.mission)
+    return origin, geomap, mission
+
+
+class Planner:
+    """Owns the cost map, the mission and the current goal."""
+
+    def __init__(self, node: Node, table: PlannerTable) -> None:
+        self.node, self.table = node, table
+        self.origin, geomap, mission = load_world(table)
+        self.costmap = CostMap(geomap, table.robot_radius_m + table.margin_m)
+        self.mission = Progress(self._targets(mission)) if mission else Progress([])
+        self.pose: PoseWithCovariance | None = None
+        self.goal: tuple[str | None, Point] | None = None
+        self.lock = threading.Lock()
+        self.route_pub = node.publisher(keys.ROUTE)
+        self.route_ready = node.raises("route_ready")
+        self.no_route = node.raises("no_route")
+        self.complete = node.raises("mission_complete")
+
+    def _targets(self, mission: Mission) -> list[Target]:
+        out = []
+        for cone in mission.cones:
+            x, y = geodetic_to_enu(cone.position.latitude_deg, cone.position.longitude_deg, self.origin)
+            out.append(Target(cone.name, (x, y), cone.multiplier))
+        return out
+
+    def start_point(self) -> Point:
+        if self.pose is None:
+            raise NoPose("no pose on state/pose yet: is localization running?")
+        return self.pose.position_m.x, self.pose.position_m.y
+
+    # ------------------------------------------------------------------ the order
+
+    def ensure_order(self) -> Order:
+        if self.mission.order is None:
+            start = self.start_point()
+
+            def leg(a: Point, b: Point) -> float | None:
+                try:
+                    return plan(self.costmap, a, b, planner=self.table.planner, time_limit_s=self.table.time_limit_s,
+                                attempts=2).length_m  # fmt: skip
+                except PlanFailure:
+                    return None
+
+            try:
+                order = best_order(start, self.mission.targets, leg, cruise_mps=self.table.cruise_mps,
+                                   approach_s=self.table.approach_s)  # fmt: skip
+            except ValueError as error:
+                raise PlanFailure(str(error)) from None
+            self.mission.order = order
+            log.info("cone order %s: expected %.0f s, score %.0f s", " -> ".join(order.cones), order.time_s,
+                     order.score_s)  # fmt: skip
+        return self.mission.order
+
+    # ------------------------------------------------------------------ planning
+
+    def plan_to(self, name: str | None, goal: Point) -> dict[str, JsonValue]:
+        self.route_ready.publish(False)
+        self.goal = (name, goal)
+        start = self.start_point()
+        try:
+            result = plan(self.costmap, start, goal, planner=self.table.planner, time_limit_s=self.table.time_limit_s,
+                          attempts=self.table.attempts, seed=self.table.seed)  # fmt: skip
+        except PlanFailure as error:
+            self.no_route.publish(True, detail=f"{error.code}: {error}"[:512])
+            self.node.counters.add(f"plan_failures.{error.code}")
+            raise
+        points = result.waypoints
+        segments = [
+            Segment(start=Point2(x_m=a[0], y_m=a[1]), end=Point2(x_m=b[0], y_m=b[1]))
+            for a, b in itertools.pairwise(points)
+        ]
+        self.route_pub.put(
+            Route(
+                header=self.node.header(),
+                segments=segments,
+                goal_id=name,
+                planner=result.planner,
+                length_m=result.length_m,
+            )
+        )
+        self.no_route.publish(False)
+        self.route_ready.publish(True, values={"length_m": round(result.length_m, 2)})
+        log.info("route to %s: %.1f m, %d segments, %.0f ms", name or goal, result.length_m, len(segments),
+                 1000 * (result.solve_s + result.simplify_s))  # fmt: skip
+        return {"goal": name, "length_m": result.length_m, "segments": len(segments), "planner": result.planner}
+
+    def plan_route(self, params: PlanRoute) -> dict[str, JsonValue]:
+        with self.lock:
+            if params.x_m is not None and params.y_m is not None:
+                return self.plan_to(None, (params.x_m, params.y_m))
+            targets = {t.name: t for t in self.mission.targets}
+            if params.cone is not None:
+                if params.cone not in targets:
+                    raise UnknownCone(f"no cone {params.cone!r}; the mission has {', '.join(targets) or 'none'}")
+                name: str | None = params.cone
+            else:
+                self.ensure_order()
+                name = self.mission.next_cone()
+                if name is None:
+                    self.complete.publish(True)
+                    raise ActionError("every cone of the order is done", code="mission_complete")
+            assert name is not None
+            return self.plan_to(name, targets[name].position)
+
+    def replan(self, _params: Any) -> dict[str, JsonValue]:
+        with self.lock:
+            if self.goal is None:
+                raise ActionError("nothing to replan: no goal yet", code="no_goal")
+            return self.plan_to(*self.goal)
+
+    def add_obstacle(self, params: AddObstacle) -> dict[str, JsonValue]:
+        with self.lock:
+            if not self.costmap.add_obstacle(params.x_m, params.y_m, params.radius_m):
+                raise ActionError(f"({params.x_m:.1f}, {params.y_m:.1f}) m is off the map", code="off_map")
+            self.node.counters.add("obstacles_added")
+            if self.table.replan_on_obstacle and self.goal is not None:
+                try:
+                    result = self.plan_to(*self.goal)
+                except PlanFailure as error:
+                    return {"added": True, "replanned": False, "code": error.code}
+                return {"added": True, "replanned": True, "length_m": result["length_m"]}
+        return {"added": True, "replanned": False}
+
+    def next_cone(self, _params: Any) -> dict[str, JsonValue]:
+        with self.lock:
+            self.ensure_order()
+            current = self.mission.next_cone()
+            if current is not None:
+                self.mission.done.append(current)
+            following = self.mission.next_cone()
+            self.complete.update(following is None)
+            return {"done": current, "next": following}
+
+    def set_map(self, params: SetMap) -> dict[str, JsonValue]:
+        with self.lock:
+            geomap = load_map(Path(params.path), self.origin)
+            self.costmap = CostMap(geomap, self.table.robot_radius_m + self.table.margin_m)
+            self.mission.order = None
+            return {"rows": geomap.shape[0], "cols": geomap.shape[1], "metres_per_pixel": geomap.metres_per_pixel}
+
+
+def build(node: Node, settings: PlannerSettings) -> None:
+    """Declare the planner service on ``node``."""
+    planner = Planner(node, settings.planner)
+
+    def on_pose(message: PoseWithCovariance) -> None:
+        planner.pose = message
+
+    node.subscribe(keys.POSE, on_pose)
+    node.serve("set_map", planner.set_map)
+    node.serve("plan_route", planner.plan_route)
+    node.serve("replan", planner.replan)
+    node.serve("add_obstacle", planner.add_obstacle)
+    node.serve("next_cone", planner.next_cone)
+    planner.complete.publish(False)
+    planner.route_ready.publish(False)
+    log.info("map %dx%d px at %.2f m, %d cones, planner %s", *planner.costmap.free.shape[::-1],
+             planner.costmap.mpp, len(planner.mission.targets), settings.planner.planner)  # fmt: skip
+
+
+FLAGS = {
+    "--course": Flag("planner.course", str, "course file: map, origin and cones"),
+    "--planner": Flag("planner.planner", str, "rrt, rrtconnect, rrtstar or informed_rrtstar"),
+}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the planner service."""
+    return service_main(NAME, PlannerSettings, build, argv, description=__doc__ or "", flags=FLAGS)
