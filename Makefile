@@ -14,6 +14,7 @@ bench: .venv/.magellan-lock
 	$(VENV)/python tests/bench/bench_simulator.py $(ARGS)
 	$(VENV)/python tests/bench/bench_localization.py $(ARGS)
 	$(VENV)/python tests/bench/bench_planner.py $(ARGS)
+	$(VENV)/python tests/bench/bench_motion.py $(ARGS)
 
 lint: .venv/.magellan-lock
 	$(VENV)/ruff check . && $(VENV)/ruff format --check . && $(VENV)/mypy .

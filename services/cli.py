@@ -138,6 +138,38 @@ def plan_offline(
     console.print(f"expected time {found.order.time_s:.0f} s, score {found.order.score_s:.0f} s; wrote {output}")
 
 
+motion_app = typer.Typer(help="Motion tools: system identification of the wheel plant.", no_args_is_help=True)
+app.add_typer(motion_app, name="motion")
+
+
+@motion_app.command("sysid")
+def motion_sysid(
+    record: Annotated[Path, typer.Argument(help="CSV step response with columns t_s, u_v, phi_rps")],
+    demo: Annotated[bool, typer.Option(help="first write a simulated step response (h=12, a=4) to RECORD")] = False,
+) -> None:
+    """Fit h and a of Eq. 14 from a recorded step response (the values the MRAC's Eq. 16 starts from)."""
+    from schemas.files import FileError  # noqa: PLC0415
+    from services.executive.mrac import PlantParams  # noqa: PLC0415
+    from services.motion.sysid import fit, read_record, simulated_record, write_record  # noqa: PLC0415
+
+    if demo:
+        write_record(record, *simulated_record(PlantParams(h=12.0, a=4.0)))
+    try:
+        found = fit(*read_record(record))
+    except FileError as error:
+        errors.print(str(error), markup=False, highlight=False)
+        raise typer.Exit(1) from None
+    except ValueError as error:
+        errors.print(f"[red]{record}: {error}[/red]")
+        raise typer.Exit(1) from None
+    p = found.plant
+    console.print(
+        f"{record}: h = {p.h:.3f} rad/s^2 per V, a = {p.a:.3f} 1/s (time constant {1 / p.a:.3f} s, "
+        f"gain {p.h / p.a:.3f} rad/s per V); {found.samples} samples at {found.period_s * 1000:.1f} ms, "
+        f"rms residual {found.rms_residual_rps:.3f} rad/s"
+    )
+
+
 @app.command()
 def router(
     listen: Annotated[list[str] | None, typer.Option("--listen", "-l", help="endpoint(s) to listen on")] = None,

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+import math
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -33,6 +34,8 @@ from services.planner.planning import PlanFailure, Point, plan
 from services.planner.settings import PlannerSettings, PlannerTable
 
 NAME = "planner"
+CONE_CLEARANCE_M = 1.5
+"""An obstacle reported this near a mission cone is the cone itself (sonar sees cones): not added."""
 log = logging.getLogger(__name__)
 
 
@@ -185,6 +188,10 @@ class Planner:
             return self.plan_to(*self.goal)
 
     def add_obstacle(self, params: AddObstacle) -> dict[str, JsonValue]:
+        for target in self.mission.targets:
+            if math.dist((params.x_m, params.y_m), target.position) <= CONE_CLEARANCE_M:
+                self.node.counters.add("obstacles_ignored_at_cones")
+                return {"added": False, "replanned": False, "reason": f"the sonar met cone {target.name}"}
         with self.lock:
             if not self.costmap.add_obstacle(params.x_m, params.y_m, params.radius_m):
                 raise ActionError(f"({params.x_m:.1f}, {params.y_m:.1f}) m is off the map", code="off_map")

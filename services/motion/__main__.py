@@ -1,0 +1,5 @@
+import sys
+
+from services.motion.node import main
+
+sys.exit(main())

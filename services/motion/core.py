@@ -1,0 +1,356 @@
+"""The motion and trajectory control module as a pure core (paper Section 5.3, Fig. 7); time passed in.
+
+Layers, as the paper stacks them:
+
+- Trajectory tracking. The route's waypoints are line segments; the virtual
+  robot (the reference model) moves along the current one at ``cruise_mps``
+  (waiting when it is ``max_lead_m`` ahead, so a slowed robot is not dragged);
+  Eq. 7 gives the error and Eq. 8 the velocities. When Eq. 11 says the
+  robot has passed a segment's end, the next segment starts from the robot's
+  current position.
+- Reactive avoidance. The DVZ (Fig. 9) is built from the sonar ring: an
+  undeformed zone that reaches ``front_m + front_per_mps * v`` ahead and
+  ``side_m`` abeam. While it is deformed, the virtual robot leaves the
+  segment (starting from the real robot's pose and velocities) and its
+  velocities are deformed by Eq. 12 each step; once it has been clear for
+  ``clear_s``, a new segment runs from the robot to the current segment's
+  end, and the planner (told of the obstacles met) replans.
+- Approach control (Eq. 13) from vision's distance and bearing, with a
+  speed floor so the bumper reaches the cone, and a stop when the track is
+  lost (no blind charge).
+- Output: Eq. 23, saturated together so the curvature is kept.
+
+Our choices where the paper is silent are in ``services/motion/README.md``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+from services.motion.laws import (
+    Gains,
+    approach_law,
+    deformation,
+    dvz_update,
+    lyapunov,
+    past_segment_end,
+    saturate,
+    tracking_error,
+    tracking_law,
+    wheel_speeds,
+    wrap,
+)
+from services.motion.settings import MotionTable
+
+Point = tuple[float, float]
+Pose = tuple[float, float, float]
+
+
+class Mode(StrEnum):
+    """What the module is doing."""
+
+    IDLE = "idle"
+    FOLLOW = "follow"
+    APPROACH = "approach"
+    BACK_UP = "back_up"
+
+
+@dataclass
+class Events:
+    """What one step found, for the node's conditions."""
+
+    segment_done: bool = False
+    route_done: bool = False
+    backed_up: bool = False
+    obstacle_points: list[Point] = field(default_factory=list)
+
+
+@dataclass
+class Output:
+    """One step's command."""
+
+    left_rps: float
+    right_rps: float
+    v_mps: float
+    omega_rps: float
+    events: Events
+
+
+def distance_to_segment(p: Point, a: Point, b: Point) -> float:
+    """Euclidean distance from p to the segment a-b."""
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    length2 = dx * dx + dy * dy
+    t = 0.0 if length2 == 0.0 else max(0.0, min(1.0, ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / length2))
+    return math.hypot(p[0] - a[0] - t * dx, p[1] - a[1] - t * dy)
+
+
+class MotionCore:
+    """The module's state: route, virtual robot, DVZ, approach, back-up, and the checks around them."""
+
+    def __init__(self, table: MotionTable) -> None:
+        self.table = table
+        t = table.tracking
+        self.gains = Gains(t.k1, t.k2, t.k3)
+        self.mode = Mode.IDLE
+        self.route: list[Point] = []
+        self.route_id = 0
+        self.following_id = -1
+        self.segment: tuple[Point, Point] | None = None
+        self.next_index = 0
+        self.along_m = 0.0
+        self.reference: Pose = (0.0, 0.0, 0.0)
+        self.v_r = self.omega_r = 0.0
+        self.cruise = t.cruise_mps
+        self.deformed = False
+        self.avoiding = False
+        self.turn_side = 1.0
+        self.clear_since: float | None = None
+        self.reported: list[Point] = []
+        self.sonar: tuple[list[float], list[float], float] | None = None
+        self.target: tuple[bool, float, float, float] = (False, 0.0, 0.0, -math.inf)
+        self.bumper_run = 0
+        self.contact = False
+        self.back_up_from: Point | None = None
+        self.back_up_goal = 0.0
+        self.back_up_started = 0.0
+        self.history: deque[tuple[float, Point, bool]] = deque()
+        self.stalled = False
+        self.last_v = self.last_omega = 0.0
+        self.lyapunov_trace: list[float] = []
+
+    # ------------------------------------------------------------------ commands
+
+    def set_route(self, points: list[Point]) -> None:
+        """A new route from the planner; while following, it replaces the current one at once."""
+        self.route = list(points)
+        self.route_id += 1
+        if self.mode is Mode.FOLLOW and len(self.route) >= 2:
+            self._start_route()
+
+    def follow(self, pose: Pose | None, speed_mps: float | None = None) -> None:
+        if len(self.route) < 2:
+            raise ValueError("no route to follow: plan one first (planner.plan_route)")
+        if speed_mps is not None:
+            self.cruise = speed_mps
+        self.mode = Mode.FOLLOW
+        self.pose_at_start = pose
+        self._start_route()
+
+    def approach(self, speed_mps: float | None = None) -> None:
+        self.mode = Mode.APPROACH
+        if speed_mps is not None:
+            self.cruise = speed_mps
+
+    def back_up(self, pose: Pose | None, distance_m: float, speed_mps: float, now_s: float) -> None:
+        if pose is None:
+            raise ValueError("no pose: cannot measure the distance backed up")
+        self.mode = Mode.BACK_UP
+        self.back_up_from = (pose[0], pose[1])
+        self.back_up_goal = distance_m
+        self.back_up_speed = speed_mps
+        self.back_up_started = now_s
+
+    def stop(self) -> None:
+        self.mode = Mode.IDLE
+        self.avoiding = False
+
+    def _start_route(self) -> None:
+        self.following_id = self.route_id
+        self.next_index = 1
+        start = self.route[0]
+        pose = getattr(self, "pose_at_start", None)
+        if pose is not None:
+            start = (pose[0], pose[1])
+        self._begin_segment(start, self.route[1])
+
+    def _begin_segment(self, a: Point, b: Point) -> None:
+        self.segment = (a, b)
+        self.along_m = 0.0
+        self.avoiding = False
+        alpha = math.atan2(b[1] - a[1], b[0] - a[0])
+        self.reference = (a[0], a[1], alpha)
+        self.v_r, self.omega_r = self.cruise, 0.0
+
+    # ------------------------------------------------------------------ sensor inputs
+
+    def on_sonar(self, ranges: list[float], angles: list[float], max_range: float) -> None:
+        self.sonar = (ranges, angles, max_range)
+
+    def on_target(self, visible: bool, distance_m: float, bearing_rad: float, now_s: float) -> None:
+        if visible:
+            self.target = (True, distance_m, bearing_rad, now_s)
+        else:
+            self.target = (False, self.target[1], self.target[2], self.target[3])
+
+    def on_bumper(self, pressed: bool) -> bool:
+        """Debounce; True when a contact starts."""
+        self.bumper_run = self.bumper_run + 1 if pressed else 0
+        was = self.contact
+        self.contact = self.bumper_run >= self.table.contact_samples
+        if self.contact and not was and self.mode in (Mode.FOLLOW, Mode.APPROACH):
+            self.stop()  # touch or collision: the wheels stop at once; the FSM decides what next
+        return self.contact and not was
+
+    # ------------------------------------------------------------------ the step
+
+    def zone(self, angles: list[float]) -> list[float]:
+        d = self.table.dvz
+        ahead = d.front_m + d.front_per_mps * max(0.0, self.last_v)
+        return [d.side_m + (ahead - d.side_m) * max(0.0, math.cos(beta)) ** 2 for beta in angles]
+
+    def step(self, now_s: float, pose: Pose | None, dt: float) -> Output:
+        """Advance by ``dt``; the wheel speeds to command and what happened."""
+        events = Events()
+        v = omega = 0.0
+        if pose is not None and self.mode is not Mode.IDLE:
+            if self.mode is Mode.FOLLOW:
+                v, omega = self._follow(now_s, pose, dt, events)
+            elif self.mode is Mode.APPROACH:
+                v, omega = self._approach(now_s)
+            elif self.mode is Mode.BACK_UP:
+                v, omega = self._back_up(now_s, pose, events)
+        self._stall_check(now_s, pose, v)
+        limit = self.table.max_omega_rps
+        omega = max(-limit, min(limit, omega))
+        left, right = wheel_speeds(v, omega, self.table.wheel_radius_m, self.table.half_track_m)  # Eq. 23
+        left, right = saturate(left, right, self.table.max_wheel_rps)
+        self.last_v, self.last_omega = v, omega
+        return Output(left, right, v, omega, events)
+
+    def _dvz(self, now_s: float, pose: Pose, events: Events) -> tuple[float, float]:
+        if self.sonar is None:
+            return 0.0, 0.0
+        ranges, angles, max_range = self.sonar
+        f, sigma, intrusions = deformation(ranges, angles, self.zone(angles))
+        if f > 0.0:
+            self.deformed = True
+            self.clear_since = None
+            for d, beta, delta in zip(ranges, angles, intrusions, strict=True):
+                if delta > 0.0 and d < max_range:
+                    hit = (pose[0] + d * math.cos(pose[2] + beta), pose[1] + d * math.sin(pose[2] + beta))
+                    if all(math.dist(hit, p) >= self.table.dvz.report_spacing_m for p in self.reported):
+                        self.reported.append(hit)
+                        events.obstacle_points.append(hit)
+        elif self.deformed:
+            if self.clear_since is None:
+                self.clear_since = now_s
+            elif now_s - self.clear_since >= self.table.dvz.clear_s:
+                self.deformed = False
+        return f, sigma
+
+    def _follow(self, now_s: float, pose: Pose, dt: float, events: Events) -> tuple[float, float]:
+        assert self.segment is not None
+        f, sigma = self._dvz(now_s, pose, events)
+        a, b = self.segment
+        alpha = math.atan2(b[1] - a[1], b[0] - a[0])
+        if f > 0.0:
+            if not self.avoiding:  # the virtual robot leaves the segment from where the robot is
+                self.avoiding = True
+                self.reference = pose
+                self.v_r, self.omega_r = self.last_v, self.last_omega
+                if abs(math.sin(sigma)) >= 0.3:
+                    self.turn_side = math.copysign(1.0, math.sin(sigma))
+                else:  # head-on: toward the side the segment's end is on
+                    side = wrap(math.atan2(b[1] - pose[1], b[0] - pose[0]) - pose[2])
+                    self.turn_side = 1.0 if side >= 0.0 else -1.0
+            if (
+                (math.cos(sigma) < -0.3
+                and math.copysign(1.0, math.sin(sigma)) != self.turn_side)
+                or (math.cos(sigma) < -0.3 and abs(math.sin(sigma)) < 0.3)
+            ):
+                # an obstacle ahead: keep turning the way the avoidance started (a wide, symmetric obstacle would
+                # otherwise flip the deformation's side at every step and hold the robot in front of it)
+                sigma = math.pi - self.turn_side * max(0.3, abs(math.sin(sigma)))
+            dvz = self.table.dvz
+            # the undeformed velocities pull back (first order, relax_s), Eq. 12 deforms them each step
+            pull = min(1.0, dt / dvz.relax_s)
+            self.v_r += (self.cruise - self.v_r) * pull
+            self.omega_r -= self.omega_r * pull
+            self.v_r, self.omega_r = dvz_update(self.v_r, self.omega_r, f, sigma, dvz.k_t * dt, dvz.k_r * dt)
+            self.v_r = max(0.0, min(self.cruise, self.v_r))
+            self.omega_r = max(-self.table.max_omega_rps, min(self.table.max_omega_rps, self.omega_r))
+            x, y, th = self.reference
+            self.reference = (x + self.v_r * math.cos(th) * dt, y + self.v_r * math.sin(th) * dt,
+                              wrap(th + self.omega_r * dt))  # fmt: skip
+        elif self.avoiding:
+            if not self.deformed:  # clear for clear_s: a new segment from the robot to this segment's end
+                self._begin_segment((pose[0], pose[1]), b)
+                a, b = self.segment
+                alpha = math.atan2(b[1] - a[1], b[0] - a[0])
+            else:  # clear but not for long: the virtual robot relaxes toward the segment's heading
+                self.v_r = min(self.cruise, self.v_r + 0.5 * dt)
+                self.omega_r = 2.0 * wrap(math.atan2(b[1] - pose[1], b[0] - pose[0]) - self.reference[2])
+                x, y, th = self.reference
+                self.reference = (x + self.v_r * math.cos(th) * dt, y + self.v_r * math.sin(th) * dt,
+                                  wrap(th + self.omega_r * dt))  # fmt: skip
+        if not self.avoiding:
+            length = math.dist(a, b)
+            error = tracking_error(pose, self.reference)
+            if error[0] < self.table.tracking.max_lead_m:
+                self.along_m = min(length, self.along_m + self.cruise * dt)
+            self.reference = (a[0] + self.along_m * math.cos(alpha), a[1] + self.along_m * math.sin(alpha), alpha)
+            self.v_r = self.cruise if self.along_m < length else 0.0
+            self.omega_r = 0.0
+            if past_segment_end((pose[0], pose[1]), b, alpha):  # Eq. 11
+                events.segment_done = True
+                if self.next_index >= len(self.route) - 1:
+                    events.route_done = True
+                    self.mode = Mode.IDLE
+                    return 0.0, 0.0
+                self.next_index += 1
+                self._begin_segment((pose[0], pose[1]), self.route[self.next_index])
+        error = tracking_error(pose, self.reference)  # Eq. 7
+        self.lyapunov_trace.append(lyapunov(error, self.gains))
+        del self.lyapunov_trace[:-2000]
+        v, omega = tracking_law(error, self.v_r, self.omega_r, self.gains)  # Eq. 8
+        return max(-0.3, min(1.5 * self.cruise, v)), omega
+
+    def _approach(self, now_s: float) -> tuple[float, float]:
+        visible, distance, bearing, seen_at = self.target
+        a = self.table.approach
+        if not visible or now_s - seen_at > a.lost_after_s:
+            return 0.0, 0.0
+        v, omega = approach_law(distance, bearing, a.k_d, a.k_psi)  # Eq. 13
+        v = max(a.min_mps, min(a.max_mps, v))
+        if abs(bearing) > 0.5:  # turn toward the cone first
+            v = 0.0
+        if self.sonar is not None:  # something between the robot and the cone: stop short of it
+            ranges, angles, _ = self.sonar
+            front = [d for d, beta in zip(ranges, angles, strict=True) if abs(wrap(beta - bearing)) < 0.35]
+            if front and min(front) < max(0.4, distance - 0.8):
+                v = 0.0
+        return v, omega
+
+    def _back_up(self, now_s: float, pose: Pose, events: Events) -> tuple[float, float]:
+        assert self.back_up_from is not None
+        done = math.dist((pose[0], pose[1]), self.back_up_from) >= self.back_up_goal
+        if done or now_s - self.back_up_started > self.table.back_up_timeout_s:
+            events.backed_up = True
+            self.mode = Mode.IDLE
+            return 0.0, 0.0
+        return -self.back_up_speed, 0.0
+
+    def _stall_check(self, now_s: float, pose: Pose | None, v: float) -> None:
+        if pose is None:
+            return
+        self.history.append((now_s, (pose[0], pose[1]), abs(v) > 0.15))
+        window = self.table.stall_window_s
+        while self.history and self.history[0][0] < now_s - window:
+            self.history.popleft()
+        spans = self.history[-1][0] - self.history[0][0] >= 0.9 * window
+        commanding = all(moving for _, _, moving in self.history)
+        moved = math.dist(self.history[0][1], self.history[-1][1])
+        self.stalled = spans and commanding and moved < self.table.stall_progress_m
+
+    # ------------------------------------------------------------------ measures for the conditions
+
+    def off_route_m(self, pose: Pose) -> float | None:
+        """Distance from the robot to the route it follows (the nearest of its segments)."""
+        if self.mode is not Mode.FOLLOW or len(self.route) < 2:
+            return None
+        points = self.route
+        return min(distance_to_segment((pose[0], pose[1]), a, b) for a, b in itertools.pairwise(points))

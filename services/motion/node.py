@@ -1,0 +1,240 @@
+"""The motion service: trajectory tracking, DVZ avoidance, approach control, wheel-speed output (Section 5.3).
+
+The control loop runs at ``rate_hz`` of the node clock (simulated time in
+simulation) and always publishes a setpoint, zeros included, so the
+executive level's watchdog sees a live command stream. An engaged e-stop,
+a stale pose or a contact stop the wheels at once.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+from collections.abc import Sequence
+from typing import Any
+
+from pydantic import JsonValue
+
+from schemas import keys
+from schemas.catalog import BackUp, SetSpeed, Speed
+from schemas.messages import Bumper, EStop, PoseWithCovariance, Route, SonarScan, TargetTrack, WheelSpeedCommand
+from services.common.client import ServiceClient
+from services.common.errors import ActionError, ActionFailed, ActionUnavailable
+from services.common.node import Node
+from services.common.service import service_main
+from services.motion.core import Mode, MotionCore, Pose
+from services.motion.settings import MotionSettings, MotionTable
+
+NAME = "motion"
+log = logging.getLogger(__name__)
+
+
+def yaw_of(message: PoseWithCovariance) -> float:
+    q = message.orientation
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+class Motion:
+    """Feeds the core from Zenoh, runs it on the node's timer, publishes setpoints and conditions."""
+
+    def __init__(self, node: Node, table: MotionTable) -> None:
+        self.node, self.table = node, table
+        self.core = MotionCore(table)
+        self.lock = threading.Lock()
+        self.pose: Pose | None = None
+        self.pose_at = -math.inf
+        self.estop = False
+        self.last_step_ns: int | None = None
+        self.out = node.publisher(keys.WHEEL_SPEEDS)
+        self.reports: queue.Queue[tuple[float, float]] = queue.Queue(maxsize=100)
+        names = ("segment_done", "route_done", "strayed_from_route", "near_target", "contact", "stalled",
+                 "obstacle_detected", "obstacle_cleared", "backed_up")  # fmt: skip
+        self.conditions = {name: node.raises(name) for name in names}
+        self.last_near: tuple[bool, float, float] = (False, math.inf, -math.inf)
+        self.last_strayed: tuple[float, float] = (math.inf, -math.inf)
+
+    def now_s(self) -> float:
+        return self.node.clock.now_ns() / 1e9
+
+    # ------------------------------------------------------------------ inputs (Zenoh threads)
+
+    def on_pose(self, message: PoseWithCovariance) -> None:
+        p = message.position_m
+        with self.lock:
+            self.pose = (p.x, p.y, yaw_of(message))
+            self.pose_at = self.now_s()
+
+    def on_sonar(self, message: SonarScan) -> None:
+        if len(message.ranges_m) != len(message.angles_rad):
+            self.node.counters.add("sonar_mismatched")
+            return
+        with self.lock:
+            self.core.on_sonar(list(message.ranges_m), list(message.angles_rad), message.max_range_m)
+
+    def on_target(self, message: TargetTrack) -> None:
+        now = self.now_s()
+        with self.lock:
+            self.core.on_target(message.visible, message.distance_m, message.bearing_rad, now)
+        self._near(message, now)
+
+    def on_bumper(self, message: Bumper) -> None:
+        with self.lock:
+            started = self.core.on_bumper(message.pressed)
+            contact = self.core.contact
+        if started:
+            self.publish_zero()
+        self.conditions["contact"].update(contact)
+
+    def on_route(self, message: Route) -> None:
+        if not message.segments:
+            return
+        points = [(message.segments[0].start.x_m, message.segments[0].start.y_m)]
+        points += [(s.end.x_m, s.end.y_m) for s in message.segments]
+        with self.lock:
+            self.core.set_route(points)
+
+    def on_estop(self, message: EStop) -> None:
+        with self.lock:
+            self.estop = message.engaged
+            if message.engaged:
+                self.core.stop()
+        if message.engaged:
+            self.publish_zero()
+
+    # ------------------------------------------------------------------ the loop
+
+    def publish_zero(self) -> None:
+        self.out.put(WheelSpeedCommand(header=self.node.header(frame_id="base_link"), left_rps=0.0, right_rps=0.0))
+
+    def tick(self, now_ns: int) -> None:
+        dt = 1.0 / self.table.rate_hz if self.last_step_ns is None else (now_ns - self.last_step_ns) / 1e9
+        self.last_step_ns = now_ns
+        dt = max(1e-3, min(dt, 0.2))
+        now = now_ns / 1e9
+        with self.lock:
+            fresh = now - self.pose_at <= self.table.pose_timeout_s
+            pose = self.pose if fresh else None
+            if not fresh and self.core.mode is not Mode.IDLE:
+                self.node.counters.add("stale_pose_steps")
+            output = self.core.step(now, pose, dt)
+            mode, deformed, stalled = self.core.mode, self.core.deformed, self.core.stalled
+            off_route = self.core.off_route_m(pose) if pose else None
+        left, right = (0.0, 0.0) if self.estop else (output.left_rps, output.right_rps)
+        self.out.put(WheelSpeedCommand(header=self.node.header(frame_id="base_link"), left_rps=left, right_rps=right))
+        events = output.events
+        c = self.conditions
+        if events.segment_done:
+            c["segment_done"].publish(True)
+            c["segment_done"].publish(False)
+        if events.route_done:
+            c["route_done"].publish(True)
+        if events.backed_up:
+            c["backed_up"].publish(True)
+        c["obstacle_detected"].update(deformed)
+        c["obstacle_cleared"].update(not deformed)
+        c["stalled"].update(stalled and mode is not Mode.IDLE)
+        for point in events.obstacle_points:
+            try:
+                self.reports.put_nowait(point)
+            except queue.Full:
+                self.node.counters.add("obstacle_reports_dropped")
+        if off_route is not None:
+            last, at = self.last_strayed
+            if abs(off_route - last) >= 0.5 or now - at >= 1.0:
+                self.last_strayed = (off_route, now)
+                c["strayed_from_route"].publish(True, values={"distance_m": round(off_route, 2)})
+        elif c["strayed_from_route"].active:
+            c["strayed_from_route"].publish(False)
+
+    def _near(self, message: TargetTrack, now: float) -> None:
+        visible, last, at = self.last_near
+        changed = message.visible != visible or (message.visible and abs(message.distance_m - last) >= 0.2)
+        if changed and (now - at >= 0.2 or message.visible != visible):
+            self.last_near = (message.visible, message.distance_m, now)
+            values: dict[str, float | int | bool | str] = {"distance_m": round(message.distance_m, 2)}
+            self.conditions["near_target"].publish(message.visible, values=values)
+
+    def reporter(self, stop: threading.Event) -> None:
+        """Tell the planner of the obstacles the DVZ met (off the control loop: a replan takes time)."""
+        client = ServiceClient(self.node.session, robot=self.node.robot, caller=NAME)
+        while not stop.is_set():
+            try:
+                x, y = self.reports.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            try:
+                client.call("planner", "add_obstacle", {"x_m": x, "y_m": y, "radius_m": 0.5}, timeout_s=5.0)
+                self.node.counters.add("obstacles_reported")
+            except (ActionFailed, ActionUnavailable) as error:
+                self.node.counters.add("obstacle_reports_failed")
+                log.warning("could not report the obstacle at (%.1f, %.1f): %s", x, y, error)
+
+    # ------------------------------------------------------------------ actions
+
+    def follow_route(self, params: Speed) -> dict[str, JsonValue]:
+        self.conditions["route_done"].publish(False)
+        with self.lock:
+            if self.estop:
+                raise ActionError("the e-stop is engaged", code="estop")
+            try:
+                self.core.follow(self.pose, params.speed_mps)
+            except ValueError as error:
+                raise ActionError(str(error), code="no_route") from None
+            return {"segments": len(self.core.route) - 1, "speed_mps": self.core.cruise}
+
+    def stop(self, _params: Any) -> dict[str, JsonValue]:
+        with self.lock:
+            self.core.stop()
+        self.publish_zero()
+        return {"mode": "idle"}
+
+    def approach_target(self, params: Speed) -> dict[str, JsonValue]:
+        with self.lock:
+            if self.estop:
+                raise ActionError("the e-stop is engaged", code="estop")
+            self.core.approach(params.speed_mps)
+        return {"mode": "approach"}
+
+    def back_up(self, params: BackUp) -> dict[str, JsonValue]:
+        self.conditions["backed_up"].publish(False)
+        with self.lock:
+            if self.estop:
+                raise ActionError("the e-stop is engaged", code="estop")
+            try:
+                self.core.back_up(self.pose, params.distance_m, params.speed_mps, self.now_s())
+            except ValueError as error:
+                raise ActionError(str(error), code="no_pose") from None
+        return {"mode": "back_up", "distance_m": params.distance_m}
+
+    def set_speed(self, params: SetSpeed) -> dict[str, JsonValue]:
+        with self.lock:
+            self.core.cruise = params.speed_mps
+        return {"speed_mps": params.speed_mps}
+
+
+def build(node: Node, settings: MotionSettings) -> None:
+    """Declare the motion service on ``node``."""
+    motion = Motion(node, settings.motion)
+    node.subscribe(keys.POSE, motion.on_pose)
+    node.subscribe(keys.SONAR, motion.on_sonar)
+    node.subscribe(keys.TARGET, motion.on_target)
+    node.subscribe(keys.BUMPER, motion.on_bumper)
+    node.subscribe(keys.ROUTE, motion.on_route)
+    node.subscribe(keys.ESTOP, motion.on_estop)
+    node.serve("follow_route", motion.follow_route)
+    node.serve("stop", motion.stop)
+    node.serve("approach_target", motion.approach_target)
+    node.serve("back_up", motion.back_up)
+    node.serve("set_speed", motion.set_speed)
+    for name in ("route_done", "backed_up", "contact", "stalled", "obstacle_detected", "near_target"):
+        motion.conditions[name].publish(False)
+    motion.conditions["obstacle_cleared"].publish(True)
+    node.every(1.0 / settings.motion.rate_hz, motion.tick, name="control")
+    node.worker(motion.reporter, name="obstacle_reports")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the motion service."""
+    return service_main(NAME, MotionSettings, build, argv, description=__doc__ or "")

@@ -1,0 +1,66 @@
+"""Settings of the motion service (table ``[motion]``)."""
+
+from __future__ import annotations
+
+from pydantic import Field
+
+from services.common.settings import CommonSettings, Section
+
+
+class Tracking(Section):
+    """Trajectory tracking (Eqs. 7-11)."""
+
+    k1: float = Field(default=1.0, gt=0.0, description="K1 of Eq. 8, 1/s.")
+    k2: float = Field(default=2.0, gt=0.0, description="K2 of Eq. 8, 1/m^2.")
+    k3: float = Field(default=2.5, gt=0.0, description="K3 of Eq. 8, 1/s.")
+    cruise_mps: float = Field(default=1.0, gt=0.0, le=3.0, description="The virtual robot's speed v_r.")
+    max_lead_m: float = Field(default=1.5, gt=0.0, description="The virtual robot waits when this far ahead.")
+
+
+class Dvz(Section):
+    """The Deformable Virtual Zone (Eq. 12) around the sonar ring."""
+
+    k_t: float = Field(default=1.5, gt=0.0, description="K_t of Eq. 12 per second: m/s^2 per m of deformation.")
+    k_r: float = Field(default=4.0, gt=0.0, description="K_r of Eq. 12 per second: rad/s^2.")
+    front_m: float = Field(default=1.2, gt=0.0, description="Undeformed zone straight ahead at rest, m.")
+    front_per_mps: float = Field(default=0.8, ge=0.0, description="Extra zone ahead per m/s of speed, s.")
+    side_m: float = Field(default=0.45, gt=0.0, description="Undeformed zone abeam, m.")
+    clear_s: float = Field(default=1.0, gt=0.0, description="Undeformed this long: obstacle_cleared.")
+    relax_s: float = Field(
+        default=1.0, gt=0.0, description="Time constant with which the deformed velocities return to the nominal."
+    )
+    report_spacing_m: float = Field(default=1.0, gt=0.0, description="Obstacles reported at least this far apart.")
+
+
+class Approach(Section):
+    """Approach control (Eq. 13)."""
+
+    k_d: float = Field(default=0.35, gt=0.0, description="K_d of Eq. 13, 1/s.")
+    k_psi: float = Field(default=1.5, gt=0.0, description="K_psi of Eq. 13, 1/s.")
+    max_mps: float = Field(default=0.8, gt=0.0, description="Speed cap of the approach.")
+    min_mps: float = Field(default=0.25, gt=0.0, description="Speed floor, so the bumper touches the cone.")
+    lost_after_s: float = Field(default=0.6, gt=0.0, description="No track this long: stop (no blind charge).")
+
+
+class MotionTable(Section):
+    """Geometry, limits, rates and the layers' tables."""
+
+    wheel_radius_m: float = Field(default=0.10, gt=0.0, le=1.0)
+    half_track_m: float = Field(default=0.25, gt=0.0, le=2.0)
+    max_wheel_rps: float = Field(default=30.0, gt=0.0, le=200.0, description="Wheel-speed limit, rad/s.")
+    max_omega_rps: float = Field(default=1.5, gt=0.0, description="Turn-rate limit, rad/s.")
+    rate_hz: float = Field(default=20.0, ge=20.0, le=200.0, description="Wheel-speed setpoints per second.")
+    pose_timeout_s: float = Field(default=0.5, gt=0.0, description="No pose this long while moving: stop.")
+    contact_samples: int = Field(default=2, ge=1, le=20, description="Bumper samples pressed in a row: contact.")
+    stall_window_s: float = Field(default=3.0, gt=0.0, description="Commanding motion this long without progress.")
+    stall_progress_m: float = Field(default=0.25, gt=0.0, description="... and moving less than this: stalled.")
+    back_up_timeout_s: float = Field(default=15.0, gt=0.0)
+    tracking: Tracking = Field(default_factory=Tracking)
+    dvz: Dvz = Field(default_factory=Dvz)
+    approach: Approach = Field(default_factory=Approach)
+
+
+class MotionSettings(CommonSettings):
+    """Settings of ``magellan run motion``."""
+
+    motion: MotionTable = Field(default_factory=MotionTable)
