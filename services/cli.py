@@ -170,6 +170,80 @@ def motion_sysid(
     )
 
 
+vision_app = typer.Typer(help="Vision tools: run the detector on a file, calibrate distances.", no_args_is_help=True)
+app.add_typer(vision_app, name="vision")
+
+
+@vision_app.command("detect")
+def vision_detect(
+    image: Annotated[Path, typer.Argument(help="an image file (PNG, JPEG)")],
+    output: Annotated[
+        Path | None, typer.Option("-o", "--output", help="annotated copy (default IMAGE-detect.png)")
+    ] = None,
+    fx: Annotated[float, typer.Option(help="focal length, pixels (the simulated camera's by default)")] = 520.0,
+) -> None:
+    """Run the cone detector on IMAGE and write an annotated copy."""
+    import cv2  # noqa: PLC0415
+    import numpy as np  # noqa: PLC0415
+
+    from services.vision.detector import Camera, Detector  # noqa: PLC0415
+    from services.vision.settings import VisionTable  # noqa: PLC0415
+
+    frame = cv2.imread(str(image), cv2.IMREAD_COLOR)
+    if frame is None:
+        errors.print(f"[red]{image}: not a readable image[/red]")
+        raise typer.Exit(1)
+    rows, cols = frame.shape[:2]
+    camera = Camera(cols, rows, fx, fx, cols / 2, rows / 2)
+    found = Detector(VisionTable()).detect(np.asarray(frame, np.uint8), camera)
+    for d in found:
+        x, y, w, h = d.box
+        cv2.rectangle(frame, (x, y), (x + w, y + h), (255, 255, 0), 2)
+        label = f"{d.distance_m:.1f} m {np.degrees(d.bearing_rad):+.1f} deg"
+        cv2.putText(frame, label, (x, max(12, y - 6)), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 0), 1)
+        console.print(
+            f"cone at {d.distance_m:.2f} m, bearing {np.degrees(d.bearing_rad):+.2f} deg, box {d.box}, "
+            f"edge angle {d.angle_deg:.1f} deg, height/width {d.ratio:.2f}{'' if d.whole else ' (body)'}"
+        )
+    out = output or image.with_name(f"{image.stem}-detect.png")
+    cv2.imwrite(str(out), frame)
+    console.print(f"{len(found)} cone(s); wrote {out}")
+
+
+@vision_app.command("calibrate")
+def vision_calibrate(
+    output: Annotated[Path, typer.Option("-o", "--output", help="calibration file to write")] = Path(
+        "vision-calibration.toml"
+    ),
+    samples: Annotated[Path | None, typer.Option(help="CSV of prior_m,true_m[,whole] (default: render them)")] = None,
+    frames: Annotated[int, typer.Option(help="frames to render when there is no CSV")] = 600,
+    seed: Annotated[int, typer.Option(help="seed of the rendered set")] = 7,
+) -> None:
+    """Fit the quadratic correction of Eq. 26's a priori distance (whole cones and bodies alone)."""
+    from schemas.files import FileError  # noqa: PLC0415
+    from services.vision import calibrate  # noqa: PLC0415
+    from services.vision.settings import VisionTable  # noqa: PLC0415
+
+    try:
+        if samples is not None:
+            pairs = calibrate.pairs_from_csv(samples)
+        else:
+            with console.status(f"rendering {frames} labelled frames ..."):
+                pairs = calibrate.pairs_from_renderer(frames, seed, VisionTable())
+        found = calibrate.fit(pairs)
+    except FileError as error:
+        errors.print(str(error), markup=False, highlight=False)
+        raise typer.Exit(1) from None
+    except ValueError as error:
+        errors.print(f"[red]{error}[/red]")
+        raise typer.Exit(1) from None
+    calibrate.write(output, found)
+    console.print(
+        f"{found.samples} samples: whole cone {found.coefficients}, body {found.body_coefficients}; "
+        f"mean relative error {100 * found.mean_relative_error:.1f} %; wrote {output}"
+    )
+
+
 @app.command()
 def router(
     listen: Annotated[list[str] | None, typer.Option("--listen", "-l", help="endpoint(s) to listen on")] = None,

@@ -257,10 +257,8 @@ class MotionCore:
                 else:  # head-on: toward the side the segment's end is on
                     side = wrap(math.atan2(b[1] - pose[1], b[0] - pose[0]) - pose[2])
                     self.turn_side = 1.0 if side >= 0.0 else -1.0
-            if (
-                (math.cos(sigma) < -0.3
-                and math.copysign(1.0, math.sin(sigma)) != self.turn_side)
-                or (math.cos(sigma) < -0.3 and abs(math.sin(sigma)) < 0.3)
+            if (math.cos(sigma) < -0.3 and math.copysign(1.0, math.sin(sigma)) != self.turn_side) or (
+                math.cos(sigma) < -0.3 and abs(math.sin(sigma)) < 0.3
             ):
                 # an obstacle ahead: keep turning the way the avoidance started (a wide, symmetric obstacle would
                 # otherwise flip the deformation's side at every step and hold the robot in front of it)

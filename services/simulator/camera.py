@@ -36,7 +36,7 @@ EXPOSURE_S = 1.0 / 30.0
 LIGHT = {"day": 1.0, "dusk": 0.55, "night": 0.16}
 SKY = {
     "day": ((150, 190, 235), (205, 225, 245)),
-    "dusk": ((70, 60, 95), (210, 130, 90)),
+    "dusk": ((70, 60, 95), (205, 165, 150)),  # a weakly coloured glow: a dusk sky is bright, not cone orange
     "night": ((6, 8, 18), (18, 20, 30)),
 }
 GROUND = {
@@ -134,7 +134,7 @@ class Camera:
     def _light(self, distance_m: float) -> float:
         base = LIGHT[self.lighting]
         if self.lighting == "night":  # the rover's headlight
-            base += 0.75 * math.exp(-distance_m / 4.0)
+            base += 0.75 * math.exp(-distance_m / 10.0)
         return min(1.0, base)
 
     def _to_camera(self, x: float, y: float, pose: tuple[float, float, float]) -> tuple[float, float]:

@@ -45,7 +45,9 @@ class Pi:
         return max(-self.u_max, min(self.u_max, u))
 
 
-def wheel_step(controller: MracWheel | Pi, plant: PlantParams, seconds: float = 30.0, dt: float = 0.01) -> tuple[float, float]:
+def wheel_step(
+    controller: MracWheel | Pi, plant: PlantParams, seconds: float = 30.0, dt: float = 0.01
+) -> tuple[float, float]:
     """Relative steady-state error over the last second and 2 % settling time of the last step (s)."""
     phi, trace = 0.0, []
     setpoints = []

@@ -1,0 +1,185 @@
+"""The vision service: cone detection and tracking on the camera key (paper Section 5.4).
+
+Frames are decoded and processed on the node's own thread, newest first
+(a frame that arrives while one is processed replaces the waiting one:
+latency beats completeness for a tracker). While a track exists the
+detector looks only at its region of interest; otherwise, or after five
+rejected measurements in a row, at the whole frame. The target track goes
+out on ``state/target`` for every processed frame.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from collections.abc import Sequence
+from typing import Any
+
+import cv2
+import numpy as np
+from pydantic import JsonValue
+
+from schemas import keys
+from schemas.catalog import Search
+from schemas.messages import Bumper, CameraFrameHeader, TargetTrack, WheelOdometry
+from services.common.node import Frame, Node
+from services.common.service import service_main
+from services.vision.calibrate import read as read_calibration
+from services.vision.detector import Camera, Detector
+from services.vision.settings import VisionSettings, VisionTable
+from services.vision.tracker import Tracker
+
+NAME = "vision"
+log = logging.getLogger(__name__)
+WHEEL_RADIUS_M = 0.10
+HALF_TRACK_M = 0.25
+
+
+class Vision:
+    """Owns the detector and the tracker; runs them on the newest frame."""
+
+    def __init__(self, node: Node, table: VisionTable) -> None:
+        if table.calibration is not None:
+            whole, body = read_calibration(table.calibration)
+            table = table.model_copy(update={"distance_coefficients": whole, "body_distance_coefficients": body})
+        self.node, self.table = node, table
+        self.detector = Detector(table)
+        self.tracker = Tracker(table.tracking, table.shape)
+        self.active = table.search_on_start
+        self.cone: str | None = None
+        self.pending: Frame | None = None
+        self.wake = threading.Event()
+        self.lock = threading.Lock()
+        self.odometry = (0.0, 0.0)  # v, w
+        self.last_frame_s: float | None = None
+        self.bumper = False
+        self.out = node.publisher(keys.TARGET)
+        self.visible = node.raises("target_visible")
+        self.lost = node.raises("target_lost")
+        self.contact = node.raises("contact_confirmed")
+        self.abandoned_seen = 0
+
+    # ------------------------------------------------------------------ inputs
+
+    def on_frame(self, frame: Frame) -> None:
+        with self.lock:
+            if self.pending is not None:
+                self.node.counters.add("frames_skipped")
+            self.pending = frame
+        self.wake.set()
+
+    def on_wheels(self, message: WheelOdometry) -> None:
+        left = message.left_angular_velocity_rps * WHEEL_RADIUS_M
+        right = message.right_angular_velocity_rps * WHEEL_RADIUS_M
+        with self.lock:
+            self.odometry = ((left + right) / 2.0, (right - left) / (2.0 * HALF_TRACK_M))
+
+    def on_bumper(self, message: Bumper) -> None:
+        was, self.bumper = self.bumper, message.pressed
+        if message.pressed and not was:
+            with self.lock:
+                near = self.tracker.s is not None and self.tracker.s[0] < self.table.contact_window_m + 0.6
+                near = near and abs(float(self.tracker.s[2])) < 0.6 if self.tracker.s is not None else False
+            self.contact.publish(bool(near), detail="" if near else "the bumper fired away from the tracked cone")
+        elif not message.pressed and was:
+            self.contact.publish(False)
+
+    # ------------------------------------------------------------------ the loop
+
+    def loop(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            if not self.wake.wait(timeout=0.2):
+                continue
+            with self.lock:
+                frame, self.pending = self.pending, None
+                self.wake.clear()
+            if frame is None or not self.active:
+                continue
+            self.process(frame)
+
+    def process(self, frame: Frame) -> None:
+        header = frame.header
+        assert isinstance(header, CameraFrameHeader)
+        decoded = cv2.imdecode(np.frombuffer(frame.jpeg, np.uint8), cv2.IMREAD_COLOR)
+        if decoded is None:
+            self.node.counters.add("frames_undecodable")
+            return
+        image = np.asarray(decoded, np.uint8)
+        camera = Camera(header.width_px, header.height_px, header.fx_px, header.fy_px, header.cx_px, header.cy_px)
+        now = header.header.stamp_ns / 1e9
+        with self.lock:
+            v, w = self.odometry
+        if self.last_frame_s is not None:
+            self.tracker.predict(max(0.0, min(0.5, now - self.last_frame_s)), v, w)
+        self.last_frame_s = now
+        roi = self.tracker.roi(camera) if self.tracker.tracking else None
+        detections = self.detector.detect(image, camera, roi)
+        if not detections and roi is not None:
+            self.node.counters.add("roi_misses")
+        best = None
+        if detections:
+            if self.tracker.s is not None:
+                px, py = float(self.tracker.s[0]), float(self.tracker.s[2])
+                best = min(detections, key=lambda d: math.hypot(d.forward_m - px, d.left_m - py))
+            else:
+                best = detections[0]
+        with self.lock:
+            state = self.tracker.update(best, now)
+        if self.tracker.abandoned != self.abandoned_seen:
+            self.abandoned_seen = self.tracker.abandoned
+            self.lost.publish(True, detail="five measurements in a row were rejected: searching the whole frame")
+        visible = state.tracking and now - self.tracker.last_update_s <= self.table.tracking.lost_after_s
+        if visible:
+            self.lost.update(False)
+        self.visible.update(visible)
+        self.node.counters.add("frames_processed")
+        cov = state.covariance
+        self.out.put(
+            TargetTrack(
+                header=self.node.header(frame_id="camera", stamp_ns=header.header.stamp_ns),
+                visible=visible,
+                cone_id=self.cone,
+                distance_m=state.distance_m,
+                bearing_rad=max(-3.2, min(3.2, state.bearing_rad)),
+                x_m=state.x_m,
+                y_m=state.y_m,
+                covariance_m2=[float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 0]), float(cov[1, 1])],
+                rejections_in_row=state.rejections,
+            )
+        )
+
+    # ------------------------------------------------------------------ actions
+
+    def search(self, params: Search) -> dict[str, JsonValue]:
+        with self.lock:
+            self.active, self.cone = True, params.cone
+            self.tracker.reset()
+        self.lost.publish(False)
+        self.visible.publish(False)
+        return {"searching": params.cone or "any cone"}
+
+    def stop(self, _params: Any) -> dict[str, JsonValue]:
+        with self.lock:
+            self.active = False
+            self.tracker.reset()
+        self.visible.publish(False)
+        return {"searching": None}
+
+
+def build(node: Node, settings: VisionSettings) -> None:
+    """Declare the vision service on ``node``."""
+    vision = Vision(node, settings.vision)
+    node.subscribe(keys.CAMERA, vision.on_frame)
+    node.subscribe(keys.WHEELS, vision.on_wheels)
+    node.subscribe(keys.BUMPER, vision.on_bumper)
+    node.serve("search", vision.search)
+    node.serve("stop", vision.stop)
+    for condition in (vision.visible, vision.lost, vision.contact):
+        condition.publish(False)
+    node.worker(vision.loop, name="detector")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the vision service."""
+    return service_main(NAME, VisionSettings, build, argv, description=__doc__ or "")

@@ -1,0 +1,96 @@
+"""Settings of the vision service (table ``[vision]``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field, model_validator
+
+from services.common.settings import CommonSettings, Section
+
+
+class Bounds(Section):
+    """Algorithm 1's bounds for one CIELAB channel, in OpenCV's 8-bit scale (L 0-255; a, b offset by 128)."""
+
+    min: float
+    min_optimal: float
+    max_optimal: float
+    max: float
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Bounds:
+        if not self.min < self.min_optimal <= self.max_optimal < self.max:
+            raise ValueError("bounds must satisfy min < min_optimal <= max_optimal < max")
+        return self
+
+
+class Similarity(Section):
+    """Colour similarity (Algorithm 1), tuned to an orange cone under day, dusk and headlight."""
+
+    L: Bounds = Field(default_factory=lambda: Bounds(min=5, min_optimal=18, max_optimal=225, max=250))
+    a: Bounds = Field(default_factory=lambda: Bounds(min=140, min_optimal=150, max_optimal=200, max=220))
+    b: Bounds = Field(default_factory=lambda: Bounds(min=140, min_optimal=150, max_optimal=212, max=230))
+
+
+class Segmentation(Section):
+    """Seeds and region growing (the paper's t_h, t_e, t_g)."""
+
+    t_h: float = Field(default=0.8, gt=0.0, le=1.0, description="Seed similarity.")
+    t_e: float = Field(default=0.025, gt=0.0, le=1.0, description="Neighbour colour distance, per channel, of 1.")
+    t_g: float = Field(default=0.5, gt=0.0, le=1.0, description="Similarity a grown pixel needs.")
+    min_pixels: int = Field(default=20, ge=4, description="Smaller segments are noise.")
+    max_seeds: int = Field(default=64, ge=1, description="Seed regions grown per frame at most.")
+    min_seed_pixels: int = Field(default=3, ge=1, description="Smaller seed groups are noise, not grown.")
+    horizon_margin_px: int = Field(default=40, ge=0, description="A full frame is searched from this far above cy.")
+
+
+class Shape(Section):
+    """The 18 inch cone's shape: the angle between its edge lines and its height-to-width ratio."""
+
+    height_m: float = Field(default=0.457, gt=0.0, description="Cone height, m (18 in).")
+    base_width_m: float = Field(default=0.28, gt=0.0, description="Cone width at the base, m.")
+    band_bottom_m: float = Field(default=0.22, gt=0.0, description="Height of the reflective band's lower edge, m.")
+    body_min_distance_m: float = Field(default=7.0, ge=0.0, description="A body without its top, at least this far.")
+    min_angle_deg: float = Field(default=8.0, ge=0.0, description="Angle between the edge lines, at least.")
+    max_angle_deg: float = Field(default=55.0, gt=0.0, description="... and at most.")
+    min_ratio: float = Field(default=0.6, gt=0.0, description="Height over base width, of the expected, at least.")
+    max_ratio: float = Field(default=1.9, gt=0.0, description="... and at most.")
+
+
+class Tracking(Section):
+    """The EKF tracker of Eq. 27."""
+
+    camera_offset_m: float = Field(default=0.35, ge=0.0, description="C: camera ahead of the robot's centre, m.")
+    max_distance_m: float = Field(default=15.0, gt=0.0, description="Farther measurements are rejected.")
+    gate: float = Field(default=5.991, gt=0.0, description="Mahalanobis gate, chi-square 2 dof 95 %.")
+    max_rejections: int = Field(default=5, ge=1, description="Rejections in a row that abandon the track.")
+    roi_max_pixels: int = Field(default=15000, ge=100, description="Larger regions of interest are resized.")
+    distance_sigma_fraction: float = Field(default=0.05, gt=0.0, description="Measurement sigma, of the distance.")
+    bearing_sigma_deg: float = Field(default=1.0, gt=0.0)
+    process_accel_mps2: float = Field(default=0.5, gt=0.0, description="Process noise of the target's velocity.")
+    lost_after_s: float = Field(default=1.5, gt=0.0, description="No accepted measurement this long: not visible.")
+
+
+class VisionTable(Section):
+    """The pipeline's tables, the distance correction and the camera when no header says otherwise."""
+
+    similarity: Similarity = Field(default_factory=Similarity)
+    segmentation: Segmentation = Field(default_factory=Segmentation)
+    shape: Shape = Field(default_factory=Shape)
+    tracking: Tracking = Field(default_factory=Tracking)
+    calibration: Path | None = Field(default=None, description="Distance correction file (magellan vision calibrate).")
+    distance_coefficients: tuple[float, float, float] = Field(
+        default=(0.0519, 0.9426, -0.00181),
+        description="d = c0 + c1 d_prior + c2 d_prior^2 (Eq. 26 corrected), for a whole cone; fitted on the renderer.",
+    )
+    body_distance_coefficients: tuple[float, float, float] = Field(
+        default=(-2.5747, 1.4692, -0.0314), description="The same, when only the body below the band was segmented."
+    )
+    search_on_start: bool = Field(default=False, description="Detect from the start, without a search action.")
+    contact_window_m: float = Field(default=0.9, gt=0.0, description="Contact is the cone if it is this near.")
+
+
+class VisionSettings(CommonSettings):
+    """Settings of ``magellan run vision``."""
+
+    vision: VisionTable = Field(default_factory=VisionTable)
