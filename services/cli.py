@@ -91,18 +91,119 @@ def schemas_export(
 @app.command()
 def sim(
     course: Annotated[Path | None, typer.Option(help="course file (default: the built-in course)")] = None,
+    seed: Annotated[int, typer.Option(help="seed of every random draw in the simulator and planner")] = 1,
+    speed: Annotated[float, typer.Option(help="simulated seconds per wall second (0: as fast as possible)")] = 6.0,
+    timeout: Annotated[float, typer.Option(help="wall-clock limit of the whole run, s")] = 600.0,
+    as_json: Annotated[bool, typer.Option("--json", help="print the result as one JSON object")] = False,
+    run_dir: Annotated[Path | None, typer.Option(help="where logs and run.mcap go (default runs/<time>)")] = None,
+    verbose: Annotated[bool, typer.Option(help="stream every service's log lines")] = False,
 ) -> None:
-    """Run the simulated RoboMagellan course with every service as its own process."""
+    """Run the simulated RoboMagellan course with every service as its own process; exit 0 if the destination
+    cone was touched."""
+    import datetime  # noqa: PLC0415
+
+    from schemas.files import FileError  # noqa: PLC0415
+    from services.launch.simrun import Progress, result_json  # noqa: PLC0415
+    from services.launch.simrun import run as run_sim  # noqa: PLC0415
+    from services.simulator.settings import BUILTIN_COURSE  # noqa: PLC0415
+
     missing = [name for name in SIM_STACK if name not in catalog.available()]
     if missing:
-        errors.print(
-            "[red]magellan sim needs the services "
-            f"{', '.join(SIM_STACK)}; this checkout does not have {', '.join(missing)} yet.[/red]\n"
-            "See `magellan services` and the open issues."
-        )
+        errors.print(f"[red]magellan sim needs {', '.join(SIM_STACK)}; this checkout lacks {', '.join(missing)}[/red]")
         raise typer.Exit(2)
-    errors.print("[red]every service is present, but the launcher of the simulated run is not built yet.[/red]")
-    raise typer.Exit(2)
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    directory = run_dir or Path("runs") / stamp
+    chosen = course or BUILTIN_COURSE
+    status_line = errors.status(f"starting the stack for {chosen.name} ...")
+    if not as_json:
+        status_line.start()
+
+    def echo(name: str, colour: str, line: str) -> None:
+        errors.print(f"[{colour}]{name:>12s}[/{colour}] {line}", markup=True, highlight=False)
+
+    def show(p: Progress) -> None:
+        touched = [c.name for c in p.referee.cones if c.touched] if p.referee else []
+        status_line.update(
+            f"sim {p.sim_time_s:6.1f} s | {p.state:<20s} | cones touched: {', '.join(touched) or 'none'}"
+        )
+
+    try:
+        result = run_sim(chosen, speed=speed, seed=seed, timeout_s=timeout, run_dir=directory,
+                         echo=echo if verbose else None, on_progress=None if as_json else show)  # fmt: skip
+    except FileError as error:
+        status_line.stop()
+        errors.print(str(error), markup=False, highlight=False)
+        raise typer.Exit(2) from None
+    except RuntimeError as error:
+        status_line.stop()
+        errors.print(f"[red]{error}[/red]")
+        raise typer.Exit(3) from None
+    status_line.stop()
+    if as_json:
+        print(result_json(result))
+    else:
+        table = Table(title=f"{result.course}: {result.reason} ({result.final_state})")
+        for column in ("cone", "role", "multiplier", "touched", "at s"):
+            table.add_column(column)
+        for cone in result.cones:
+            at = "" if cone["touched_at_s"] is None else f"{cone['touched_at_s']:.1f}"
+            table.add_row(
+                cone["name"], cone["role"], str(cone["multiplier"] or ""), "yes" if cone["touched"] else "no", at
+            )
+        console.print(table)
+        score = "-" if result.score_s is None else f"{result.score_s:.1f} s"
+        console.print(
+            f"time {result.elapsed_s:.1f} s, score {score}, collisions {result.collisions}, "
+            f"driven {result.distance_m:.1f} m; {result.sim_time_s:.0f} s simulated in {result.wall_s:.0f} s wall; "
+            f"{result.messages_recorded} messages recorded ({result.messages_dropped} dropped) to {result.recording}"
+        )
+    raise typer.Exit(0 if result.destination_touched else 1)
+
+
+@app.command()
+def up(
+    profile: Annotated[str, typer.Argument(help="a profile name under deploy/ (sim) or a path")] = "sim",
+    course: Annotated[Path | None, typer.Option(help="course, for profiles that use {course}")] = None,
+    seed: Annotated[int, typer.Option(help="{seed}")] = 1,
+    speed: Annotated[float, typer.Option(help="{speed}")] = 1.0,
+) -> None:
+    """Run a launch profile with prefixed, coloured logs until Ctrl-C, then stop every service cleanly."""
+    import datetime  # noqa: PLC0415
+
+    from schemas.files import FileError  # noqa: PLC0415
+    from services.launch.launcher import Launcher  # noqa: PLC0415
+    from services.launch.profile import load_profile  # noqa: PLC0415
+    from services.simulator.settings import BUILTIN_COURSE  # noqa: PLC0415
+
+    try:
+        spec, path = load_profile(profile)
+    except FileError as error:
+        errors.print(str(error), markup=False, highlight=False)
+        raise typer.Exit(2) from None
+    variables = {"course": str((course or BUILTIN_COURSE).resolve()), "speed": f"{speed:g}", "seed": str(seed)}
+    directory = Path("runs") / f"{spec.name}-{datetime.datetime.now().strftime('%Y%m%d-%H%M%S')}"
+
+    def echo(name: str, colour: str, line: str) -> None:
+        console.print(f"[{colour}]{name:>12s}[/{colour}] {line}", markup=True, highlight=False)
+
+    launcher = Launcher(spec, variables, directory, echo=echo)
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    console.print(f"profile {spec.name} ({path}); meeting point {launcher.endpoint}; logs in {directory}; Ctrl-C stops")
+    code = 0
+    try:
+        launcher.start(progress=lambda line: console.print(f"[bold]{line}[/bold]"))
+        console.print(f"[bold green]all {len(spec.services)} services are up[/bold green]")
+        while not stop.wait(0.5):
+            launcher.supervise()
+    except RuntimeError as error:
+        errors.print(f"[red]{error}[/red]")
+        code = 3
+    finally:
+        codes = launcher.stop()
+        console.print("stopped: " + ", ".join(f"{name} {rc}" for name, rc in codes.items()))
+    raise typer.Exit(code)
 
 
 @app.command("plan")

@@ -225,6 +225,14 @@ class MotionCore:
         if self.sonar is None:
             return 0.0, 0.0
         ranges, angles, max_range = self.sonar
+        goal = self.route[-1] if self.route else None
+        if goal is not None and math.dist((pose[0], pose[1]), goal) < self.table.dvz.goal_ignore_m + max_range:
+            # the route ends at a cone, which the sonar sees too: returns from around the goal are not obstacles
+            keep = []
+            for d, beta in zip(ranges, angles, strict=True):
+                hit = (pose[0] + d * math.cos(pose[2] + beta), pose[1] + d * math.sin(pose[2] + beta))
+                keep.append(max_range if d < max_range and math.dist(hit, goal) < self.table.dvz.goal_ignore_m else d)
+            ranges = keep
         f, sigma, intrusions = deformation(ranges, angles, self.zone(angles))
         if f > 0.0:
             self.deformed = True
@@ -316,10 +324,10 @@ class MotionCore:
         v = max(a.min_mps, min(a.max_mps, v))
         if abs(bearing) > 0.5:  # turn toward the cone first
             v = 0.0
-        if self.sonar is not None:  # something between the robot and the cone: stop short of it
+        if self.sonar is not None and distance > 2.0:  # something between the robot and the cone: stop short
             ranges, angles, _ = self.sonar
             front = [d for d, beta in zip(ranges, angles, strict=True) if abs(wrap(beta - bearing)) < 0.35]
-            if front and min(front) < max(0.4, distance - 0.8):
+            if front and min(front) < distance - 1.0:  # (the cone itself is at about its distance)
                 v = 0.0
         return v, omega
 

@@ -76,8 +76,22 @@ class Motion:
     def on_target(self, message: TargetTrack) -> None:
         now = self.now_s()
         with self.lock:
-            self.core.on_target(message.visible, message.distance_m, message.bearing_rad, now)
-        self._near(message, now)
+            matches = self._is_route_goal(message)
+            self.core.on_target(message.visible and matches, message.distance_m, message.bearing_rad, now)
+        if not matches and message.visible:
+            self.node.counters.add("tracks_of_another_cone")
+        self._near(message.model_copy(update={"visible": message.visible and matches}), now)
+
+    def _is_route_goal(self, message: TargetTrack) -> bool:
+        """Whether the tracked cone is where the route leads (vision tracks any cone; after a touch it is the
+        one just touched, not the next): the track in the world, within ``goal_match_m`` of the route's end."""
+        if not self.core.route or self.pose is None or not message.visible:
+            return True
+        x, y, yaw = self.pose
+        ahead = message.x_m + self.table.camera_offset_m
+        cone = (x + ahead * math.cos(yaw) - message.y_m * math.sin(yaw),
+                y + ahead * math.sin(yaw) + message.y_m * math.cos(yaw))  # fmt: skip
+        return math.dist(cone, self.core.route[-1]) <= self.table.goal_match_m
 
     def on_bumper(self, message: Bumper) -> None:
         with self.lock:
@@ -132,8 +146,13 @@ class Motion:
             c["route_done"].publish(True)
         if events.backed_up:
             c["backed_up"].publish(True)
-        c["obstacle_detected"].update(deformed)
-        c["obstacle_cleared"].update(not deformed)
+        # the pair changes in the order that leaves no instant with both active (the FSM reacts to each event)
+        if deformed:
+            c["obstacle_cleared"].update(False)
+            c["obstacle_detected"].update(True)
+        else:
+            c["obstacle_detected"].update(False)
+            c["obstacle_cleared"].update(True)
         c["stalled"].update(stalled and mode is not Mode.IDLE)
         for point in events.obstacle_points:
             try:

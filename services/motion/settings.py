@@ -30,6 +30,9 @@ class Dvz(Section):
         default=1.0, gt=0.0, description="Time constant with which the deformed velocities return to the nominal."
     )
     report_spacing_m: float = Field(default=1.0, gt=0.0, description="Obstacles reported at least this far apart.")
+    goal_ignore_m: float = Field(
+        default=1.2, ge=0.0, description="Sonar returns this near the route's end (the cone) do not deform the zone."
+    )
 
 
 class Approach(Section):
@@ -55,6 +58,10 @@ class MotionTable(Section):
     stall_window_s: float = Field(default=3.0, gt=0.0, description="Commanding motion this long without progress.")
     stall_progress_m: float = Field(default=0.25, gt=0.0, description="... and moving less than this: stalled.")
     back_up_timeout_s: float = Field(default=15.0, gt=0.0)
+    camera_offset_m: float = Field(default=0.35, ge=0.0, description="Camera ahead of the robot's centre, m.")
+    goal_match_m: float = Field(
+        default=4.0, gt=0.0, description="A tracked cone this near the route's end is the target (GPS and map error)."
+    )
     tracking: Tracking = Field(default_factory=Tracking)
     dvz: Dvz = Field(default_factory=Dvz)
     approach: Approach = Field(default_factory=Approach)

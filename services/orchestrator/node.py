@@ -142,8 +142,9 @@ class Orchestrator:
         )
 
     def run_action(self, effect: RunAction) -> None:
-        if effect.epoch != self.machine.epoch:
-            return  # the state it belonged to is gone
+        if effect.entry is not None and effect.epoch != self.machine.epoch:
+            return  # an entry action of a state already left
+        # (a rule's actions run even though its change() has left the state: they are the transition's)
         ref = effect.ref
         try:
             self.client.call(

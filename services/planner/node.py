@@ -138,7 +138,8 @@ class Planner:
         start = self.start_point()
         try:
             result = plan(self.costmap, start, goal, planner=self.table.planner, time_limit_s=self.table.time_limit_s,
-                          attempts=self.table.attempts, seed=self.table.seed)  # fmt: skip
+                          attempts=self.table.attempts, seed=self.table.seed,
+                          start_tolerance_m=self.table.start_tolerance_m)  # fmt: skip
         except PlanFailure as error:
             self.no_route.publish(True, detail=f"{error.code}: {error}"[:512])
             self.node.counters.add(f"plan_failures.{error.code}")

@@ -5,7 +5,9 @@ One call plans one leg, start to goal, in the ENU plane:
 1. Start and goal are checked: inside an obstacle itself (or off the map) is
    a typed failure; inside only the inflation (the robot beside a wall, a
    cone against it) they move to the nearest free point within the
-   inflation radius, since the robot is physically there.
+   inflation radius, since the robot is physically there. A start given
+   with ``start_tolerance_m`` (the robot's pose, as uncertain as the
+   localization) may also move out of an obstacle by that much more.
 2. If start and goal lie in different connected components of the free
    space, no planner can succeed: ``no_path`` at once, without spending the
    time limit.
@@ -93,12 +95,12 @@ def path_length(points: list[Point]) -> float:
     return sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(points))
 
 
-def _endpoint(costmap: CostMap, point: Point, failure: type[PlanFailure], what: str) -> Point:
-    if costmap.in_obstacle(*point):
-        raise failure(f"the {what} ({point[0]:.1f}, {point[1]:.1f}) m is inside an obstacle or off the map")
+def _endpoint(costmap: CostMap, point: Point, failure: type[PlanFailure], what: str, tolerance_m: float = 0.0) -> Point:
     if costmap.is_free(*point):
         return point
-    moved = costmap.nearest_free(*point, within_m=costmap.inflation_m + 2 * costmap.mpp)
+    if costmap.in_obstacle(*point) and tolerance_m <= 0.0:
+        raise failure(f"the {what} ({point[0]:.1f}, {point[1]:.1f}) m is inside an obstacle or off the map")
+    moved = costmap.nearest_free(*point, within_m=costmap.inflation_m + 2 * costmap.mpp + tolerance_m)
     if moved is None:
         raise failure(f"the {what} ({point[0]:.1f}, {point[1]:.1f}) m has no free space within the robot's radius")
     return moved
@@ -174,11 +176,12 @@ def plan(
     keep_tree: bool = False,
     seed: int | None = None,
     attempts: int = 6,
+    start_tolerance_m: float = 0.0,
 ) -> Plan:
     """Plan from ``start`` to ``goal`` (ENU, m); a ``PlanFailure`` subclass if it cannot."""
     if planner not in PLANNERS:
         raise ValueError(f"unknown planner {planner!r}; choose from {', '.join(PLANNERS)}")
-    start = _endpoint(costmap, start, StartInObstacle, "start")
+    start = _endpoint(costmap, start, StartInObstacle, "start", start_tolerance_m)
     goal = _endpoint(costmap, goal, GoalInObstacle, "goal")
     if not _same_component(costmap, start, goal):
         raise NoPath("no free path connects start and goal on this map (they lie in different free regions)")

@@ -19,7 +19,12 @@ class PlannerTable(Section):
     mission: Path | None = Field(default=None, description="Mission file (cones), when there is no course.")
     origin: GeoPoint | None = Field(default=None, description="ENU origin, when there is no course.")
     robot_radius_m: float = Field(default=0.45, gt=0.0, le=5.0, description="Half the rover's diagonal, m.")
-    margin_m: float = Field(default=0.3, ge=0.0, le=5.0, description="Clearance beyond the robot's radius, m.")
+    margin_m: float = Field(
+        default=0.55, ge=0.0, le=5.0, description="Clearance beyond the robot's radius (localization error), m."
+    )
+    start_tolerance_m: float = Field(
+        default=3.0, ge=0.0, le=20.0, description="The robot's pose may move this far out of an obstacle to plan."
+    )
     planner: str = Field(default="rrt", pattern="^(" + "|".join(PLANNERS) + ")$", description="OMPL planner.")
     time_limit_s: float = Field(default=1.0, gt=0.0, le=60.0, description="Time limit of one plan, s.")
     attempts: int = Field(default=6, ge=1, le=50, description="Planner runs per plan; the shortest is kept.")

@@ -129,7 +129,8 @@ class Vision:
         if self.tracker.abandoned != self.abandoned_seen:
             self.abandoned_seen = self.tracker.abandoned
             self.lost.publish(True, detail="five measurements in a row were rejected: searching the whole frame")
-        visible = state.tracking and now - self.tracker.last_update_s <= self.table.tracking.lost_after_s
+        recent = now - self.tracker.last_update_s <= self.table.tracking.lost_after_s
+        visible = state.tracking and (recent or state.distance_m < self.table.tracking.near_m)
         if visible:
             self.lost.update(False)
         self.visible.update(visible)

@@ -69,6 +69,7 @@ class Tracking(Section):
     bearing_sigma_deg: float = Field(default=1.0, gt=0.0)
     process_accel_mps2: float = Field(default=0.5, gt=0.0, description="Process noise of the target's velocity.")
     lost_after_s: float = Field(default=1.5, gt=0.0, description="No accepted measurement this long: not visible.")
+    near_m: float = Field(default=1.6, ge=0.0, description="Nearer, the track runs on odometry and is not dropped.")
 
 
 class VisionTable(Section):

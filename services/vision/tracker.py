@@ -16,7 +16,10 @@ camera's distance ahead of the robot's centre::
 a fixed point seen from a robot turning about its centre). A measurement
 (x, y) from the detector is gated by its Mahalanobis distance (5.991, chi2
 with 2 dof at 95 %); after five rejections in a row the track is
-abandoned and the detector searches the whole frame again.
+abandoned and the detector searches the whole frame again, except within
+``near_m`` of the camera, where the cone's base leaves the field of view
+(below about 1 m) and the odometry prediction carries the track to the
+touch (our choice).
 """
 
 from __future__ import annotations
@@ -133,7 +136,8 @@ class Tracker:
             self.rejections += 1
         if updated:
             self.last_update_s = now_s
-        if self.s is not None and self.rejections >= self.table.max_rejections:
+        near = self.s is not None and math.hypot(self.s[0], self.s[2]) < self.table.near_m
+        if self.s is not None and self.rejections >= self.table.max_rejections and not near:
             self.abandoned += 1
             self.reset()
         if self.s is None:

@@ -1,0 +1,177 @@
+"""Start the services of a profile as processes on one embedded Zenoh meeting point, supervise, stop.
+
+The launcher's own Zenoh session listens on a free loopback port (peer mode,
+no router, nothing to install) and every service connects to it; peers then
+mesh directly. A service starts once every service it depends on holds its
+liveliness token. Output lines are prefixed with the service's name (in
+colour on a terminal) and kept in ``<run dir>/<service>.log``. A service
+that exits is restarted by its policy (``on-failure``: a non-zero exit, at
+most ``max_restarts`` times). ``stop`` sends SIGINT in reverse start order,
+then SIGKILL after a grace period, and waits for every process it started.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+import zenoh
+
+from services.common.client import ServiceClient
+from services.common.session import open_session
+from services.common.settings import ZenohSettings
+from services.launch.profile import ROOT, Profile, ServiceSpec, expand
+
+COLOURS = ("cyan", "magenta", "green", "yellow", "blue", "red", "bright_cyan", "bright_magenta")
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port: int = sock.getsockname()[1]
+        return port
+
+
+@dataclass
+class Running:
+    """A started service."""
+
+    spec: ServiceSpec
+    process: subprocess.Popen[bytes]
+    log_path: Path
+    restarts: int = 0
+    started_at: float = field(default_factory=time.monotonic)
+    reader: threading.Thread | None = None
+
+
+class Launcher:
+    """Runs one profile."""
+
+    def __init__(
+        self,
+        profile: Profile,
+        variables: dict[str, str],
+        run_dir: Path,
+        *,
+        robot: str = "bruce",
+        echo: Callable[[str, str, str], None] | None = None,
+    ) -> None:
+        self.profile, self.variables, self.run_dir = profile, variables, run_dir
+        self.robot = robot
+        self.echo = echo
+        run_dir.mkdir(parents=True, exist_ok=True)
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.session: zenoh.Session = open_session(ZenohSettings(listen=[self.endpoint], connect=[]))
+        self.client = ServiceClient(self.session, robot=robot, caller="launcher")
+        self.running: dict[str, Running] = {}
+        self.colours = {s.name: COLOURS[i % len(COLOURS)] for i, s in enumerate(profile.services)}
+        self.stopping = False
+        self.lock = threading.Lock()
+
+    # ------------------------------------------------------------------ processes
+
+    def _command(self, spec: ServiceSpec) -> list[str]:
+        args = expand(spec.args, self.variables)
+        for key, value in spec.settings.items():
+            args += ["--set", f"{key}={expand([value], self.variables)[0]}"]
+        return [sys.executable, "-m", spec.module, "--connect", self.endpoint, "--robot", self.robot, *args]
+
+    def _spawn(self, spec: ServiceSpec, restarts: int = 0) -> Running:
+        log_path = self.run_dir / f"{spec.name}.log"
+        environ = {k: v for k, v in os.environ.items() if not k.startswith("MAGELLAN_")}
+        environ.update({k: expand([v], self.variables)[0] for k, v in spec.env.items()})
+        environ["PYTHONUNBUFFERED"] = "1"
+        process = subprocess.Popen(
+            self._command(spec), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=environ
+        )
+        running = Running(spec, process, log_path, restarts)
+        assert process.stdout is not None
+        running.reader = threading.Thread(target=self._read, args=(spec.name, process.stdout, log_path), daemon=True)
+        running.reader.start()
+        return running
+
+    def _read(self, name: str, stream: IO[bytes], log_path: Path) -> None:
+        with log_path.open("ab") as log:
+            for raw in iter(stream.readline, b""):
+                log.write(raw)
+                log.flush()
+                if self.echo is not None:
+                    self.echo(name, self.colours[name], raw.decode(errors="replace").rstrip())
+
+    def alive(self) -> set[str]:
+        return self.client.alive(timeout_s=0.5)
+
+    def start(self, *, timeout_s: float = 90.0, progress: Callable[[str], None] | None = None) -> None:
+        """Start every service in dependency order; RuntimeError naming the first that did not come up."""
+        deadline = time.monotonic() + timeout_s
+        for spec in self.profile.order():
+            while not set(spec.depends_on) <= self.alive():
+                self._check_exits()
+                if time.monotonic() > deadline:
+                    missing = ", ".join(sorted(set(spec.depends_on) - self.alive()))
+                    raise RuntimeError(f"{spec.name} waits for {missing}, which did not come up: see {self.run_dir}")
+                time.sleep(0.2)
+            if progress:
+                progress(f"starting {spec.name}")
+            with self.lock:
+                self.running[spec.name] = self._spawn(spec)
+        while not {s.name for s in self.profile.services} <= self.alive():
+            self._check_exits()
+            if time.monotonic() > deadline:
+                absent = {s.name for s in self.profile.services} - self.alive()
+                raise RuntimeError(f"{', '.join(sorted(absent))} did not come up: see the logs in {self.run_dir}")
+            time.sleep(0.2)
+
+    def _check_exits(self) -> None:
+        for name, running in list(self.running.items()):
+            code = running.process.poll()
+            if code is None or self.stopping:
+                continue
+            spec = running.spec
+            restart = spec.restart == "always" or (spec.restart == "on-failure" and code != 0)
+            if restart and running.restarts < spec.max_restarts:
+                if self.echo:
+                    self.echo(name, self.colours[name], f"exited with {code}; restarting ({running.restarts + 1})")
+                with self.lock:
+                    self.running[name] = self._spawn(spec, running.restarts + 1)
+            elif code != 0:
+                raise RuntimeError(f"{name} exited with code {code}: see {running.log_path}")
+
+    def supervise(self) -> None:
+        """Restart what exited (call periodically)."""
+        self._check_exits()
+
+    def stop(self, grace_s: float = 5.0) -> dict[str, int | None]:
+        """SIGINT in reverse start order, SIGKILL after ``grace_s``; the exit codes."""
+        self.stopping = True
+        order = [s.name for s in self.profile.order()][::-1]
+        for name in order:
+            running = self.running.get(name)
+            if running and running.process.poll() is None:
+                running.process.send_signal(signal.SIGINT)
+        codes: dict[str, int | None] = {}
+        deadline = time.monotonic() + grace_s
+        for name in order:
+            running = self.running.get(name)
+            if running is None:
+                continue
+            try:
+                codes[name] = running.process.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                running.process.kill()
+                codes[name] = running.process.wait(timeout=5)
+            if running.reader is not None:
+                running.reader.join(timeout=2)
+        with contextlib.suppress(zenoh.ZError):
+            self.session.close()
+        return codes

@@ -1,0 +1,173 @@
+"""``magellan sim``: the simulated RoboMagellan run, start button to the referee's result.
+
+Starts the ``sim`` profile (every service its own process), records every
+message to MCAP, presses the start button, follows the FSM and the referee
+until the mission finishes (the FSM's final state), the course's time limit
+passes in simulated time, or the wall-clock timeout; then asks the
+simulator for the referee's last word and stops everything.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from schemas import keys
+from schemas.messages import FsmState, RefereeReport
+from services.common.codec import DecodeError, decode
+from services.common.geomap import load_course
+from services.launch.launcher import Launcher
+from services.launch.profile import load_profile
+from services.launch.recorder import Recorder
+
+FINAL_STATES = {"finish"}
+
+
+@dataclass
+class Progress:
+    """What the run looks like now (from the keys the test or user would watch)."""
+
+    sim_time_s: float = 0.0
+    state: str = "-"
+    referee: RefereeReport | None = None
+    states: list[tuple[float, str]] = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+
+@dataclass
+class Result:
+    """The referee's result and where the run's files are."""
+
+    course: str
+    destination_touched: bool
+    elapsed_s: float
+    score_s: float | None
+    cones: list[dict[str, Any]]
+    collisions: int
+    distance_m: float
+    final_state: str
+    states: list[tuple[float, str]]
+    wall_s: float
+    sim_time_s: float
+    recording: str
+    run_dir: str
+    messages_recorded: int
+    messages_dropped: int
+    reason: str
+
+    def as_json(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+def _watch(session: zenoh.Session, robot: str, progress: Progress) -> list[Any]:
+    def on_state(sample: zenoh.Sample) -> None:
+        try:
+            state = decode(sample.payload.to_bytes(), FsmState)
+        except DecodeError:
+            return
+        with progress.lock:
+            if state.state != progress.state:
+                progress.states.append((progress.sim_time_s, state.state))
+            progress.state = state.state
+
+    def on_referee(sample: zenoh.Sample) -> None:
+        try:
+            report = decode(sample.payload.to_bytes(), RefereeReport)
+        except DecodeError:
+            return
+        with progress.lock:
+            progress.referee = report
+            progress.sim_time_s = max(progress.sim_time_s, report.header.stamp_ns / 1e9)
+
+    return [
+        session.declare_subscriber(keys.FSM_STATE.key(robot=robot), on_state),
+        session.declare_subscriber(keys.REFEREE.key(robot=robot), on_referee),
+    ]
+
+
+def run(
+    course: Path,
+    *,
+    speed: float,
+    seed: int,
+    timeout_s: float,
+    run_dir: Path,
+    profile: str = "sim",
+    echo: Callable[[str, str, str], None] | None = None,
+    on_progress: Callable[[Progress], None] | None = None,
+    robot: str = "bruce",
+) -> Result:
+    """One simulated run; the referee's result."""
+    course_model, _map = load_course(course)
+    spec, _path = load_profile(profile)
+    variables = {"course": str(course.resolve()), "speed": f"{speed:g}", "seed": str(seed)}
+    started = time.monotonic()
+    launcher = Launcher(spec, variables, run_dir, robot=robot, echo=echo)
+    progress = Progress()
+    recorder: Recorder | None = None
+    subscribers: list[Any] = []
+    reason = "the mission finished"
+    final: RefereeReport | None = None
+    try:
+        recorder = Recorder(launcher.session, run_dir / "run.mcap", robot=robot)
+        subscribers = _watch(launcher.session, robot, progress)
+        launcher.start(timeout_s=min(120.0, timeout_s))
+        deadline = started + timeout_s
+        while progress.state == "-" and time.monotonic() < deadline:
+            launcher.supervise()
+            time.sleep(0.1)
+        launcher.client.call("simulator", "press", {"button": "start"}, timeout_s=5.0)
+        while True:
+            launcher.supervise()
+            if on_progress:
+                on_progress(progress)
+            with progress.lock:
+                state, sim_t = progress.state, progress.sim_time_s
+            if state in FINAL_STATES:
+                break
+            if sim_t > course_model.time_limit_s:
+                reason = f"the course's time limit ({course_model.time_limit_s:g} s) passed"
+                break
+            if time.monotonic() > deadline:
+                reason = f"the wall-clock timeout ({timeout_s:g} s) passed"
+                break
+            time.sleep(0.2)
+        status = launcher.client.call("simulator", "status", timeout_s=5.0).result
+        final = RefereeReport.model_validate({**status["referee"], "header": {"stamp_ns": 0}})  # type: ignore[dict-item]
+    finally:
+        for subscriber in subscribers:
+            subscriber.undeclare()
+        if recorder is not None:
+            recorder.close()
+        launcher.stop()
+    report = final or progress.referee
+    assert recorder is not None
+    return Result(
+        course=course_model.name,
+        destination_touched=bool(report and report.destination_touched),
+        elapsed_s=report.elapsed_s if report else 0.0,
+        score_s=report.score_s if report else None,
+        cones=[c.model_dump(mode="json") for c in report.cones] if report else [],
+        collisions=report.collisions if report else 0,
+        distance_m=report.distance_m if report else 0.0,
+        final_state=progress.state,
+        states=progress.states,
+        wall_s=time.monotonic() - started,
+        sim_time_s=progress.sim_time_s,
+        recording=str(run_dir / "run.mcap"),
+        run_dir=str(run_dir),
+        messages_recorded=sum(recorder.counts.values()),
+        messages_dropped=recorder.dropped,
+        reason=reason,
+    )
+
+
+def result_json(result: Result) -> str:
+    return json.dumps(result.as_json(), sort_keys=True)
