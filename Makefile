@@ -16,6 +16,7 @@ bench: .venv/.magellan-lock
 	$(VENV)/python tests/bench/bench_planner.py $(ARGS)
 	$(VENV)/python tests/bench/bench_motion.py $(ARGS)
 	$(VENV)/python tests/bench/bench_vision.py $(ARGS)
+	$(VENV)/python tests/bench/bench_main.py $(ARGS)
 
 lint: .venv/.magellan-lock
 	$(VENV)/ruff check . && $(VENV)/ruff format --check . && $(VENV)/mypy .

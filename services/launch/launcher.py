@@ -151,6 +151,18 @@ class Launcher:
         """Restart what exited (call periodically)."""
         self._check_exits()
 
+    def cpu_seconds(self) -> dict[str, float]:
+        """CPU time (user + system) each running service has used so far (Linux ``/proc``; empty elsewhere)."""
+        ticks = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+        out = {}
+        for name, running in self.running.items():
+            try:
+                fields = Path(f"/proc/{running.process.pid}/stat").read_text().rsplit(")", 1)[1].split()
+                out[name] = (int(fields[11]) + int(fields[12])) / ticks
+            except (OSError, IndexError, ValueError):
+                continue
+        return out
+
     def stop(self, grace_s: float = 5.0) -> dict[str, int | None]:
         """SIGINT in reverse start order, SIGKILL after ``grace_s``; the exit codes."""
         self.stopping = True

@@ -61,6 +61,7 @@ class Result:
     messages_recorded: int
     messages_dropped: int
     reason: str
+    cpu_s: dict[str, float] = field(default_factory=dict)
 
     def as_json(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -115,6 +116,7 @@ def run(
     subscribers: list[Any] = []
     reason = "the mission finished"
     final: RefereeReport | None = None
+    cpu: dict[str, float] = {}
     try:
         recorder = Recorder(launcher.session, run_dir / "run.mcap", robot=robot)
         subscribers = _watch(launcher.session, robot, progress)
@@ -141,6 +143,7 @@ def run(
             time.sleep(0.2)
         status = launcher.client.call("simulator", "status", timeout_s=5.0).result
         final = RefereeReport.model_validate({**status["referee"], "header": {"stamp_ns": 0}})  # type: ignore[dict-item]
+        cpu = launcher.cpu_seconds()
     finally:
         for subscriber in subscribers:
             subscriber.undeclare()
@@ -166,6 +169,7 @@ def run(
         messages_recorded=sum(recorder.counts.values()),
         messages_dropped=recorder.dropped,
         reason=reason,
+        cpu_s=cpu,
     )
 
 

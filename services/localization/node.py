@@ -2,13 +2,15 @@
 
 Inputs go from Zenoh's threads to one queue and are fused in arrival order
 on the node's own thread (``estimator.Estimator`` does the work). The pose
-goes out at ``publish_hz`` of the node clock with the filter's covariance;
-conditions pose_valid, gps_lost, gps_ok and origin_set follow it.
+goes out every ``1 / publish_hz`` of fused sensor time with the filter's
+covariance; conditions pose_valid, gps_lost, gps_ok and origin_set follow
+it (and are refreshed each second of the node clock).
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import threading
 from collections.abc import Sequence
@@ -48,6 +50,8 @@ class Localization:
         self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue(maxsize=MAX_QUEUE)
         self.lock = threading.Lock()
         self.last_fix: GpsFix | None = None
+        self.period_s = 1.0 / table.publish_hz
+        self.last_publish_s = -math.inf
         self.pose_pub = node.publisher(keys.POSE)
         self.pose_valid = node.raises("pose_valid")
         self.gps_lost = node.raises("gps_lost")
@@ -87,6 +91,12 @@ class Localization:
                 continue
             with self.lock:
                 self.fuse(kind, message)
+                t = self.estimator.t_s
+            # the pose goes out on the estimate's own time: every 1/publish_hz of fused sensor time, so the rate
+            # is the same at any simulation speed and under any load (no timer that can fall behind)
+            if t is not None and t - self.last_publish_s >= self.period_s - 1e-4:
+                self.last_publish_s = t
+                self.publish(0)
 
     def fuse(self, kind: str, message: Any) -> None:
         t = message.header.stamp_ns / 1e9
@@ -108,6 +118,16 @@ class Localization:
                 None if v is None else np.array([v.x, v.y, v.z]),
                 np.diag(np.reshape(message.position_covariance_m2, (3, 3))),
             )  # fmt: skip
+
+    def publish_conditions(self, _now_ns: int) -> None:
+        """The conditions, also while no sensor data arrives (gps_lost must rise then)."""
+        with self.lock:
+            valid, lost = self.estimator.pose_valid(), self.estimator.gps_lost()
+            started = self.estimator.estimate() is not None
+        self.origin_set.update(self.origin is not None)
+        self.pose_valid.update(valid)
+        self.gps_lost.update(lost)
+        self.gps_ok.update(started and not lost)
 
     def publish(self, _now_ns: int) -> None:
         with self.lock:
@@ -189,7 +209,7 @@ def build(node: Node, settings: LocalizationSettings) -> None:
     node.serve("set_origin", service.set_origin)
     node.serve("reset", service.reset)
     node.serve("select_filter", service.select_filter)
-    node.every(1.0 / table.publish_hz, service.publish, name="pose")
+    node.every(1.0, service.publish_conditions, name="conditions")
     node.worker(service.loop, name="fusion")
     origin = service.origin
     where = "unset (set_origin)" if origin is None else f"{origin.latitude_deg:.6f}, {origin.longitude_deg:.6f}"

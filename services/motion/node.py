@@ -142,10 +142,14 @@ class Motion:
         if events.segment_done:
             c["segment_done"].publish(True)
             c["segment_done"].publish(False)
+        # completions are pulses (active, then inactive): the FSM sees the edge even while it runs entry actions
+        # (its rules record pulses), and no stale "done" waits for the next state that asks
         if events.route_done:
             c["route_done"].publish(True)
+            c["route_done"].publish(False)
         if events.backed_up:
             c["backed_up"].publish(True)
+            c["backed_up"].publish(False)
         # the pair changes in the order that leaves no instant with both active (the FSM reacts to each event)
         if deformed:
             c["obstacle_cleared"].update(False)

@@ -84,6 +84,8 @@ class ConditionState:
 
     active: bool
     values: dict[str, Any] = field(default_factory=dict)
+    rose: bool = False
+    """It went active since the rules last looked: a pulse (active, then inactive) still counts once."""
 
 
 class Machine:
@@ -122,7 +124,9 @@ class Machine:
     def condition(self, service: str, name: str, *, active: bool, values: dict[str, Any], now_s: float) -> list[Effect]:
         """A module raised or cleared a condition."""
         self.now_s = now_s
-        self.conditions[(service, name)] = ConditionState(active, dict(values))
+        previous = self.conditions.get((service, name))
+        rose = active and (previous is None or not previous.active) or (previous is not None and previous.rose)
+        self.conditions[(service, name)] = ConditionState(active, dict(values), rose)
         return self._evaluate()
 
     def buttons_pressed(self, *, start: bool, stop: bool, now_s: float) -> list[Effect]:
@@ -223,7 +227,7 @@ class Machine:
                 return bool(self.failed) if wanted is None else wanted in self.failed
             raise KeyError(ref.name)
         report = self.conditions.get((ref.service, ref.name))
-        if report is None or not report.active:
+        if report is None or not (report.active or report.rose):
             return False
         thresholds = self.thresholds.get((ref.service, ref.name), {})
         defaults = self.defaults.get((ref.service, ref.name), {})
@@ -237,7 +241,10 @@ class Machine:
     def _evaluate(self) -> list[Effect]:
         effects: list[Effect] = []
         for _ in range(len(self.spec.states) + 1):  # bounded: each pass either settles or enters a state
-            if self.state is None or self.state == SAFE_STOP or self.awaiting:
+            if self.state == SAFE_STOP:
+                self._settle()  # what happens during a safe stop is not acted on later
+                return effects
+            if self.state is None or self.awaiting:
                 return effects
             state: StateSpec = self.spec.states[self.state]
             changed = False
@@ -263,8 +270,15 @@ class Machine:
                     changed = True
                     break
             if not changed:
+                self._settle()
                 return effects
+        self._settle()
         return effects
+
+    def _settle(self) -> None:
+        """The rules have seen every pulse: forget them (a pulse counts once, in the state it arrived in)."""
+        for report in self.conditions.values():
+            report.rose = False
 
     def _switch(
         self, name: str, trigger: str, reason: str, consumed: tuple[str, str, str] | None = None

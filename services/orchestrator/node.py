@@ -70,6 +70,9 @@ class Orchestrator:
         self.transition_pub = node.publisher(keys.FSM_TRANSITION)
         self.estop_pub = node.publisher(keys.ESTOP)
         self.alive: set[str] = set()
+        self.lost: set[str] = set()
+        """Modules whose token went away since the last safe stop for that reason."""
+        self.stopped_for_module = False
         self.lock = threading.Lock()
         self.last_reason = ""
 
@@ -94,9 +97,14 @@ class Orchestrator:
             return
         if sample.kind == zenoh.SampleKind.DELETE:
             self.alive.discard(service)
+            self.lost.add(service)
             self.events.put(("safe_stop", f"lost the {service} service (liveliness token gone)"))
         else:
             self.alive.add(service)
+            self.lost.discard(service)
+            if not self.lost and self.settings.orchestrator.resume_when_back:
+                # every module the file uses is back (the launcher or systemd restarted it): carry on
+                self.events.put(("auto_resume", service))
 
     # ------------------------------------------------------------------ effects
 
@@ -114,7 +122,7 @@ class Orchestrator:
                         reason=effect.reason[:512],
                     )
                 )
-                self.publish_state()
+                self.publish_state(effect.to_state, effect.from_state)
                 log.info("%s -> %s (%s)", effect.from_state, effect.to_state, effect.reason)
             elif isinstance(effect, EStopCommand):
                 self.estop_pub.put(
@@ -127,19 +135,32 @@ class Orchestrator:
             elif isinstance(effect, RunAction):
                 self.events.put(("action", effect))
 
-    def publish_state(self) -> None:
+    def publish_state(self, state: str | None = None, last_state: str | None = None) -> None:
+        """The state (on a transition: the one entered, which later effects of the same event may leave)."""
         machine = self.machine
-        if machine.state is None:
+        if state is None:
+            state, last_state = machine.state, machine.last_state
+        if state is None:
             return
         self.state_pub.put(
             FsmState(
                 header=self.node.header(),
-                state=machine.state,
-                last_state=machine.last_state,
+                state=state,
+                last_state=last_state,
                 mission=self.spec.path[-256:],
                 reason=self.last_reason[:512],
             )
         )
+
+    def _silent(self) -> set[str]:
+        """Modules of the file that do not answer a registry query now (a token can outlive its process)."""
+        silent = set()
+        for service in self.spec.services:
+            try:
+                self.client.registry(service, timeout_s=0.5)
+            except ActionUnavailable:
+                silent.add(service)
+        return silent
 
     def run_action(self, effect: RunAction) -> None:
         if effect.entry is not None and effect.epoch != self.machine.epoch:
@@ -202,7 +223,19 @@ class Orchestrator:
             elif kind == "buttons":
                 self.apply(self.machine.buttons_pressed(start=value.start, stop=value.stop, now_s=now))
             elif kind == "safe_stop":
+                if self.machine.state != SAFE_STOP:
+                    self.stopped_for_module = value.startswith("lost the ")
                 self.apply(self.machine.safe_stop(value, now_s=now))
+            elif kind == "auto_resume":
+                back = self.machine.state == SAFE_STOP and self.stopped_for_module and not self.lost
+                silent = self._silent() if back else set()
+                if silent:
+                    back = False  # a late copy of a dead module's token, not the module: it does not answer
+                    self.lost |= silent
+                if back:
+                    log.info("every module is back (%s last): resuming", value)
+                    self.stopped_for_module = False
+                    self.apply(self.machine.resume(None, now_s=now))
             elif kind == "stop_motion":
                 try:
                     self.client.call("motion", "stop", timeout_s=self.settings.orchestrator.action_timeout_s)

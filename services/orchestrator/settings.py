@@ -21,6 +21,9 @@ class OrchestratorTable(Section):
     )
     check_registries: bool = Field(default=True, description="Check the file against the live registries at start.")
     tick_period_s: float = Field(default=0.1, gt=0.0, le=5.0, description="Timer resolution, s of the node clock.")
+    resume_when_back: bool = Field(
+        default=True, description="Leave a safe stop caused by a lost module once every module is alive again."
+    )
 
 
 class OrchestratorSettings(CommonSettings):

@@ -22,6 +22,7 @@ from schemas import keys
 from schemas.base import Header
 from schemas.messages import Buttons, ConditionEvent, EStop, FsmState
 from services.common.codec import decode, encode
+from services.common.errors import ActionUnavailable
 from tests.integration.harness import Hub, wait_for
 
 MISSION = """\
@@ -155,7 +156,7 @@ def test_the_zenoh_cli_injects_conditions_and_calls_actions(hub: Hub, tmp_path: 
     assert reply["ok"] and reply["result"]["state"] == "driving" and reply["result"]["last_state"] == "planning"
 
 
-def test_a_lost_module_sends_the_machine_to_safe_stop_and_resume_leaves_it(hub: Hub, tmp_path: Path) -> None:
+def test_a_lost_module_sends_the_machine_to_safe_stop_until_it_is_back(hub: Hub, tmp_path: Path) -> None:
     with hub.collect(keys.ESTOP.key(robot=hub.robot)) as estops:
         start_stack(hub, tmp_path)
         press_start(hub)
@@ -179,11 +180,10 @@ def test_a_lost_module_sends_the_machine_to_safe_stop_and_resume_leaves_it(hub: 
             keys.CONDITION.key(robot=hub.robot, service="motion", name="route_done"),
             ConditionEvent(header=Header(stamp_ns=time.time_ns()), condition="route_done", active=False),
         )
-        # the planner comes back (the launcher's restart); resume returns to the interrupted state
+        # the planner comes back (the launcher's restart): the machine returns to the interrupted state by itself
         hub.start("tests.integration.standin_service", "--name", "planner", name="planner")
         hub.wait_alive("planner")
-        reply = hub.client.call("orchestrator", "resume", timeout_s=5)
-        assert reply.result["state"] == "driving"
+        wait_state(hub, "driving", timeout_s=10)
         wait_for(
             lambda: [c["action"] for c in calls(hub, "motion")].count("follow_route") == 2,
             timeout_s=5,
@@ -231,11 +231,14 @@ def test_a_file_the_live_modules_refuse_stops_the_orchestrator_at_start(hub: Hub
     older = hub.start("tests.integration.standin_service", "--name", "motion", "--omit", "follow_route", name="motion")
     hub.services[0].stop()
     hub.wait_alive("planner")
-    wait_for(
-        lambda: "follow_route" not in str(hub.client.registry("motion", timeout_s=1).model_dump()),
-        timeout_s=15,
-        what="the older motion module",
-    )
+
+    def older_serves() -> bool:
+        try:
+            return "follow_route" not in str(hub.client.registry("motion", timeout_s=1).model_dump())
+        except ActionUnavailable:
+            return False  # between the two modules
+
+    wait_for(older_serves, timeout_s=15, what="the older motion module")
     online = hub.start("services.orchestrator", "--fsm", str(path), name="orchestrator-online")
     assert online.process.wait(timeout=30) == 2
     assert f"{path}:3:3: unknown action motion.follow_route" in online.log(), online.log()

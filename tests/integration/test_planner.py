@@ -51,9 +51,9 @@ def test_the_planner_answers_plan_route_over_zenoh(hub: Hub) -> None:
             assert route.goal_id == "cone_nw" and route.planner == "rrt"
             assert (route.segments[0].start.x_m, route.segments[0].start.y_m) == pytest.approx((0.0, 0.0), abs=0.3)
             assert (route.segments[-1].end.x_m, route.segments[-1].end.y_m) == pytest.approx((-45.0, 52.0), abs=0.3)
-            # the next cone of the order (the planner's choice), then a typed failure in the reply
+            # the next cone of the order (the planner chooses), then a typed failure in the reply
             reply = hub.client.call("planner", "plan_route", {}, timeout_s=20)
-            assert reply.result["goal"] == "finish"
+            assert reply.result["goal"] in {"cone_nw", "cone_ne"}, "the order visits the bonus cones first"
             with pytest.raises(ActionFailed) as failure:
                 hub.client.call("planner", "plan_route", {"x_m": 200.0, "y_m": 0.0}, timeout_s=10)
             assert failure.value.reply.code == "goal_in_obstacle"

@@ -228,11 +228,12 @@ def test_rules_wait_for_the_entry_actions_to_answer() -> None:
     fsm = machine()
     stop = fsm.start(0.0)[-1]
     fsm.action_result(stop, ok=True, message="", now_s=0.0)
+    fsm.condition("planner", "route_ready", active=True, values={}, now_s=0.5)  # from an earlier plan
     effects = fsm.buttons_pressed(start=True, stop=False, now_s=1.0)
     plan = effects[-1]
     assert isinstance(plan, RunAction) and plan.entry == 0
-    # route_ready still holds from an earlier plan: it is recorded, not evaluated, while plan_route runs
-    assert fsm.condition("planner", "route_ready", active=True, values={}, now_s=1.1) == []
+    # route_ready still holds from the earlier plan; the planner clears it while plan_route runs: recorded,
+    # not evaluated, so the stale level does not fire
     assert fsm.condition("planner", "route_ready", active=False, values={}, now_s=1.2) == []
     assert kinds(fsm.action_result(plan, ok=True, message="", now_s=1.3)) == []
     assert kinds(fsm.condition("planner", "route_ready", active=True, values={}, now_s=1.4))[:1] == ["-> driving"]
@@ -345,3 +346,15 @@ def test_the_machine_can_be_drawn(tmp_path) -> None:
         assert out.stat().st_size > 500
     with pytest.raises(ValueError, match=r"draw to \.dot, \.png or \.svg"):
         draw(spec, tmp_path / "fsm.gif")
+
+
+def test_a_pulse_that_arrives_while_entry_actions_run_fires_once() -> None:
+    fsm = machine()
+    stop = fsm.start(0.0)[-1]
+    fsm.action_result(stop, ok=True, message="", now_s=0.0)
+    plan = fsm.buttons_pressed(start=True, stop=False, now_s=0.1)[-1]
+    fsm.buttons_pressed(start=False, stop=False, now_s=0.15)
+    fsm.condition("planner", "route_ready", active=True, values={}, now_s=0.2)
+    fsm.condition("planner", "route_ready", active=False, values={}, now_s=0.21)
+    assert fsm.state == "planning"
+    assert kinds(fsm.action_result(plan, ok=True, message="", now_s=0.3))[:1] == ["-> driving"]

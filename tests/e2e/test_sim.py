@@ -1,0 +1,63 @@
+"""The main job as a user runs it: ``magellan sim`` on a short course, its JSON result and its MCAP file."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from collections import Counter
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from services.simulator.settings import COURSES
+
+ROOT = Path(__file__).resolve().parents[2]
+MAGELLAN = Path(sys.executable).with_name("magellan")
+
+
+@pytest.mark.timeout(420)
+def test_magellan_sim_touches_the_destination_and_records_everything(tmp_path: Path) -> None:
+    run_dir = tmp_path / "run"
+    done = subprocess.run(
+        [str(MAGELLAN), "sim", "--course", str(COURSES / "open_field.toml"), "--json", "--speed", "6",
+         "--seed", "3", "--timeout", "300", "--run-dir", str(run_dir)],
+        cwd=ROOT, capture_output=True, text=True, timeout=400,
+    )  # fmt: skip
+    assert done.stdout.strip(), done.stderr[-3000:]
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    print({k: result[k] for k in ("destination_touched", "elapsed_s", "score_s", "wall_s", "sim_time_s")})
+    assert done.returncode == 0, (result, done.stderr[-3000:])
+    assert result["destination_touched"] and result["final_state"] == "finish"
+    assert result["course"] == "open_field" and result["collisions"] == 0
+    destination = next(c for c in result["cones"] if c["role"] == "destination")
+    assert destination["touched"] and destination["touched_at_s"] <= result["elapsed_s"] + 1
+    assert result["score_s"] <= result["elapsed_s"]
+    assert [s for _, s in result["states"]][:3] == ["wait_start_button", "define_origin", "setup"]
+    assert result["messages_dropped"] == 0
+    # the recording, read back with the mcap reader
+    counts: Counter[str] = Counter()
+    schemas: dict[str, tuple[str, str]] = {}
+    with Path(result["recording"]).open("rb") as stream:
+        reader = make_reader(stream)
+        for schema, channel, message in reader.iter_messages():
+            counts[channel.topic] += 1
+            schemas[channel.topic] = (schema.name, schema.encoding) if schema else ("", "")
+            if channel.topic.endswith("sensors/camera") and counts[channel.topic] == 1:
+                image = json.loads(message.data)
+                assert image["format"] == "jpeg" and len(image["data"]) > 1000
+    sim_s = result["sim_time_s"]
+    assert counts["magellan/bruce/sensors/imu"] >= 0.9 * 100 * sim_s
+    assert counts["magellan/bruce/state/pose"] >= 0.8 * 50 * sim_s
+    assert counts["magellan/bruce/sensors/camera"] >= 0.9 * 10 * sim_s
+    assert counts["magellan/bruce/actuators/wheel_speeds"] >= 0.8 * 20 * sim_s
+    assert sum(counts.values()) == result["messages_recorded"] + counts["magellan/bruce/sensors/gps/foxglove"] + \
+        counts["magellan/bruce/state/pose/foxglove"]  # fmt: skip
+    assert schemas["magellan/bruce/sensors/camera"] == ("foxglove.CompressedImage", "jsonschema")
+    assert schemas["magellan/bruce/sensors/gps/foxglove"] == ("foxglove.LocationFix", "jsonschema")
+    assert schemas["magellan/bruce/state/pose/foxglove"] == ("foxglove.PoseInFrame", "jsonschema")
+    assert schemas["magellan/bruce/state/pose"] == ("PoseWithCovariance", "jsonschema")
+    assert schemas["magellan/bruce/orchestrator/state"] == ("FsmState", "jsonschema")
+    for service in ("simulator", "localization", "motion", "vision", "planner", "orchestrator"):
+        assert (run_dir / f"{service}.log").stat().st_size > 0
