@@ -125,7 +125,7 @@ class Machine:
         """A module raised or cleared a condition."""
         self.now_s = now_s
         previous = self.conditions.get((service, name))
-        rose = active and (previous is None or not previous.active) or (previous is not None and previous.rose)
+        rose = (active and (previous is None or not previous.active)) or (previous is not None and previous.rose)
         self.conditions[(service, name)] = ConditionState(active, dict(values), rose)
         return self._evaluate()
 

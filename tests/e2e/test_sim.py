@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
+from schemas import keys
 from services.simulator.settings import COURSES
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -44,20 +45,21 @@ def test_magellan_sim_touches_the_destination_and_records_everything(tmp_path: P
         for schema, channel, message in reader.iter_messages():
             counts[channel.topic] += 1
             schemas[channel.topic] = (schema.name, schema.encoding) if schema else ("", "")
-            if channel.topic.endswith("sensors/camera") and counts[channel.topic] == 1:
+            if channel.topic == keys.CAMERA.key() and counts[channel.topic] == 1:
                 image = json.loads(message.data)
                 assert image["format"] == "jpeg" and len(image["data"]) > 1000
     sim_s = result["sim_time_s"]
-    assert counts["magellan/bruce/sensors/imu"] >= 0.9 * 100 * sim_s
-    assert counts["magellan/bruce/state/pose"] >= 0.8 * 50 * sim_s
-    assert counts["magellan/bruce/sensors/camera"] >= 0.9 * 10 * sim_s
-    assert counts["magellan/bruce/actuators/wheel_speeds"] >= 0.8 * 20 * sim_s
-    assert sum(counts.values()) == result["messages_recorded"] + counts["magellan/bruce/sensors/gps/foxglove"] + \
-        counts["magellan/bruce/state/pose/foxglove"]  # fmt: skip
-    assert schemas["magellan/bruce/sensors/camera"] == ("foxglove.CompressedImage", "jsonschema")
-    assert schemas["magellan/bruce/sensors/gps/foxglove"] == ("foxglove.LocationFix", "jsonschema")
-    assert schemas["magellan/bruce/state/pose/foxglove"] == ("foxglove.PoseInFrame", "jsonschema")
-    assert schemas["magellan/bruce/state/pose"] == ("PoseWithCovariance", "jsonschema")
-    assert schemas["magellan/bruce/orchestrator/state"] == ("FsmState", "jsonschema")
+    imu, pose, camera, wheels = (spec.key() for spec in (keys.IMU, keys.POSE, keys.CAMERA, keys.WHEEL_SPEEDS))
+    gps_fox, pose_fox = f"{keys.GPS.key()}/foxglove", f"{keys.POSE.key()}/foxglove"
+    assert counts[imu] >= 0.9 * 100 * sim_s
+    assert counts[pose] >= 0.9 * 50 * sim_s
+    assert counts[camera] >= 0.9 * 10 * sim_s
+    assert counts[wheels] >= 0.8 * 20 * sim_s
+    assert sum(counts.values()) == result["messages_recorded"] + counts[gps_fox] + counts[pose_fox]
+    assert schemas[camera] == ("foxglove.CompressedImage", "jsonschema")
+    assert schemas[gps_fox] == ("foxglove.LocationFix", "jsonschema")
+    assert schemas[pose_fox] == ("foxglove.PoseInFrame", "jsonschema")
+    assert schemas[pose] == ("PoseWithCovariance", "jsonschema")
+    assert schemas[keys.FSM_STATE.key()] == ("FsmState", "jsonschema")
     for service in ("simulator", "localization", "motion", "vision", "planner", "orchestrator"):
         assert (run_dir / f"{service}.log").stat().st_size > 0
