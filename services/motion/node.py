@@ -108,6 +108,12 @@ class Motion:
         points += [(s.end.x_m, s.end.y_m) for s in message.segments]
         with self.lock:
             self.core.set_route(points)
+        self._forget_target()
+
+    def _forget_target(self) -> None:
+        """A new route leads to another cone: what was near belongs to the old one."""
+        self.last_near = (False, math.inf, self.now_s())
+        self.conditions["near_target"].publish(False)
 
     def on_estop(self, message: EStop) -> None:
         with self.lock:
@@ -198,6 +204,7 @@ class Motion:
 
     def follow_route(self, params: Speed) -> dict[str, JsonValue]:
         self.conditions["route_done"].publish(False)
+        self._forget_target()
         with self.lock:
             if self.estop:
                 raise ActionError("the e-stop is engaged", code="estop")
