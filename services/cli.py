@@ -5,6 +5,7 @@ from __future__ import annotations
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 from typing import Annotated
 
@@ -204,6 +205,85 @@ def up(
         codes = launcher.stop()
         console.print("stopped: " + ", ".join(f"{name} {rc}" for name, rc in codes.items()))
     raise typer.Exit(code)
+
+
+@app.command()
+def record(
+    output: Annotated[Path, typer.Option("-o", "--output", help="MCAP file to write")] = Path("recording.mcap"),
+    connect: Annotated[str, typer.Option(help="Zenoh endpoint of the running stack")] = DEFAULT_LOCATOR,
+    robot: Annotated[str, typer.Option(help="robot name")] = "bruce",
+    duration: Annotated[float, typer.Option(help="seconds to record (0: until Ctrl-C)")] = 0.0,
+) -> None:
+    """Record every message of a running stack to MCAP (JSON with schemas; Foxglove opens it)."""
+    from services.launch.recorder import Recorder  # noqa: PLC0415
+
+    try:
+        session = open_session(ZenohSettings(mode=ZenohMode.CLIENT, connect=[connect], listen=[]))
+    except zenoh.ZError as error:
+        errors.print(f"[red]cannot reach {connect}: {error}[/red]")
+        raise typer.Exit(3) from None
+    recorder = Recorder(session, output, robot=robot)
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    started = time.monotonic()
+    with console.status(f"recording magellan/{robot}/** from {connect} to {output} ...") as status:
+        while not stop.wait(0.5):
+            status.update(f"recording to {output}: {sum(recorder.counts.values())} messages")
+            if duration and time.monotonic() - started >= duration:
+                break
+    recorder.close()
+    session.close()
+    console.print(f"wrote {output}: {sum(recorder.counts.values())} messages on {len(recorder.counts)} keys, "
+                  f"{recorder.dropped} dropped")  # fmt: skip
+
+
+@app.command()
+def replay(
+    recording: Annotated[Path, typer.Argument(help="an MCAP file written by magellan sim or magellan record")],
+    speed: Annotated[float, typer.Option(help="replay speed (1: recorded timing, 0: as fast as possible)")] = 1.0,
+    listen: Annotated[str, typer.Option(help="endpoint services connect to")] = DEFAULT_LOCATOR,
+    only: Annotated[list[str] | None, typer.Option(help="replay only keys containing this (repeatable)")] = None,
+) -> None:
+    """Play a recording back onto Zenoh, so services can be run again on recorded data."""
+    from schemas.files import FileError  # noqa: PLC0415
+    from services.launch.replay import replay as play  # noqa: PLC0415
+
+    session = open_session(ZenohSettings(mode=ZenohMode.PEER, listen=[listen], connect=[]))
+    try:
+        with console.status(f"replaying {recording} on {listen} ...") as status:
+
+            def show(count: int, seconds: float) -> None:
+                status.update(f"replayed {count} messages, {seconds:.1f} s of the recording")
+
+            counts = play(recording, session, speed=speed, only=only or (), progress=show)
+    except FileError as error:
+        errors.print(str(error), markup=False, highlight=False)
+        raise typer.Exit(1) from None
+    finally:
+        session.close()
+    console.print(f"replayed {sum(counts.values())} messages on {len(counts)} keys from {recording}")
+
+
+@app.command()
+def report(
+    recording: Annotated[Path, typer.Argument(help="run.mcap of a magellan sim run")],
+    course: Annotated[Path | None, typer.Option(help="the run's course (default: the built-in course)")] = None,
+    output: Annotated[Path | None, typer.Option("-o", "--output", help="PNG (default: next to the recording)")] = None,
+) -> None:
+    """Draw a recorded run: map, routes, estimated and actual paths, sonar hits, cones, FSM state over time."""
+    from schemas.files import FileError  # noqa: PLC0415
+    from services.launch.report import draw_report  # noqa: PLC0415
+    from services.simulator.settings import BUILTIN_COURSE  # noqa: PLC0415
+
+    out = output or recording.with_suffix(".png")
+    try:
+        with console.status(f"reading {recording} ..."):
+            drawn = draw_report(recording, course or BUILTIN_COURSE, out)
+    except FileError as error:
+        errors.print(str(error), markup=False, highlight=False)
+        raise typer.Exit(1) from None
+    console.print(f"wrote {out}: {drawn['routes']} routes, {drawn['poses']} poses, {drawn['states']} FSM states; "
+                  f"touched {', '.join(drawn['touched']) or 'no cone'}")  # fmt: skip
 
 
 @app.command("plan")

@@ -3,7 +3,8 @@
 Each key is a channel with ``message_encoding = "json"`` and the JSON Schema
 of its model (``schemas.keys``). Beside the project's own messages, three
 channels in Foxglove's schemas make the standard panels work: the camera as
-``foxglove.CompressedImage`` (on the camera key itself), the GPS as
+``foxglove.CompressedImage`` (on the camera key itself, with the frame's
+``CameraFrameHeader`` kept as ``magellan_header`` for replay), the GPS as
 ``foxglove.LocationFix`` (``<gps key>/foxglove``, for the Map panel) and the
 pose as ``foxglove.PoseInFrame`` (``<pose key>/foxglove``, for the 3D panel).
 Samples are queued from Zenoh's threads and written by one writer thread;
@@ -41,6 +42,7 @@ FOXGLOVE: dict[str, dict[str, Any]] = {
             "frame_id": {"type": "string"},
             "data": {"type": "string", "contentEncoding": "base64"},
             "format": {"type": "string"},
+            "magellan_header": {"type": "object", "description": "The frame's CameraFrameHeader (for replay)."},
         },
     },
     "foxglove.LocationFix": {
@@ -139,7 +141,7 @@ class Recorder:
             header = json.loads(attachment)
             stamp = int(header["header"]["stamp_ns"])
             image = {"timestamp": _stamp(stamp), "frame_id": "camera", "format": "jpeg",
-                     "data": base64.b64encode(payload).decode()}  # fmt: skip
+                     "data": base64.b64encode(payload).decode(), "magellan_header": header}  # fmt: skip
             channel = self._channel(key, "foxglove.CompressedImage", lambda: FOXGLOVE["foxglove.CompressedImage"])
             self.writer.add_message(channel, log_ns, json.dumps(image).encode(), stamp, seq)
             return

@@ -63,3 +63,9 @@ def test_magellan_sim_touches_the_destination_and_records_everything(tmp_path: P
     assert schemas[keys.FSM_STATE.key()] == ("FsmState", "jsonschema")
     for service in ("simulator", "localization", "motion", "vision", "planner", "orchestrator"):
         assert (run_dir / f"{service}.log").stat().st_size > 0
+    # and the run drawn to PNG
+    png = tmp_path / "report.png"
+    drawn = subprocess.run([str(MAGELLAN), "report", result["recording"], "--course", str(COURSES / "open_field.toml"),
+                            "-o", str(png)], capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert drawn.returncode == 0, drawn.stderr
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 30_000

@@ -1,0 +1,67 @@
+"""Recording to MCAP and replaying it onto Zenoh: the same keys, payloads and camera attachments come back."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+
+from mcap.reader import make_reader
+
+from schemas import keys
+from schemas.base import Header
+from schemas.messages import CameraFrameHeader, GpsFix
+from services.common.codec import encode
+from services.common.session import open_session
+from services.common.settings import ZenohSettings
+from services.launch.recorder import Recorder
+from services.launch.replay import replay
+from tests.integration.harness import Hub, free_port, wait_for
+
+
+def test_a_recording_replays_what_was_published(hub: Hub, tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    recorder = Recorder(hub.session, path, robot=hub.robot)
+    publisher = open_session(ZenohSettings(connect=[hub.endpoint], listen=[]))
+    fix = GpsFix(header=Header(stamp_ns=1_000_000_000), latitude_deg=37.5, longitude_deg=-122.3, hdop=0.8)
+    frame = CameraFrameHeader(header=Header(stamp_ns=1_050_000_000, frame_id="camera"), width_px=640,
+                              height_px=480, fx_px=520, fy_px=520, cx_px=320, cy_px=240)  # fmt: skip
+    jpeg = b"\xff\xd8" + bytes(range(256)) * 8 + b"\xff\xd9"
+    time.sleep(0.5)
+    for _ in range(5):
+        publisher.put(keys.GPS.key(robot=hub.robot), encode(fix))
+        publisher.put(keys.CAMERA.key(robot=hub.robot), jpeg, attachment=encode(frame))
+        time.sleep(0.02)
+    wait_for(lambda: sum(recorder.counts.values()) >= 10, timeout_s=5, what="ten messages recorded")
+    recorder.close()
+    publisher.close()
+    with path.open("rb") as stream:
+        topics = {channel.topic: schema.name for schema, channel, _m in make_reader(stream).iter_messages()}
+    assert topics[keys.GPS.key(robot=hub.robot)] == "GpsFix"
+    assert topics[keys.CAMERA.key(robot=hub.robot)] == "foxglove.CompressedImage"
+    assert topics[f"{keys.GPS.key(robot=hub.robot)}/foxglove"] == "foxglove.LocationFix"
+    # play it back to a listener, as `magellan replay` does for a service
+    port = free_port()
+    source = open_session(ZenohSettings(listen=[f"tcp/127.0.0.1:{port}"], connect=[]))
+    sink = open_session(ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"], listen=[]))
+    got: list[tuple[str, bytes, bytes | None]] = []
+    lock = threading.Lock()
+
+    def on_sample(sample) -> None:
+        with lock:
+            got.append((str(sample.key_expr), sample.payload.to_bytes(),
+                        sample.attachment.to_bytes() if sample.attachment is not None else None))  # fmt: skip
+
+    subscriber = sink.declare_subscriber(f"{keys.ROOT}/{hub.robot}/**", on_sample)
+    time.sleep(0.5)
+    counts = replay(path, source, speed=0)
+    wait_for(lambda: len(got) >= 10, timeout_s=5, what="the replayed messages")
+    subscriber.undeclare()
+    sink.close()
+    source.close()
+    assert sum(counts.values()) == 10, "the Foxglove copies are not replayed"
+    cameras = [g for g in got if g[0] == keys.CAMERA.key(robot=hub.robot)]
+    assert cameras and cameras[0][1] == jpeg and json.loads(cameras[0][2]) == json.loads(encode(frame))
+    fixes = [g for g in got if g[0] == keys.GPS.key(robot=hub.robot)]
+    assert json.loads(fixes[0][1]) == json.loads(encode(fix))
