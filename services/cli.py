@@ -156,7 +156,8 @@ def sim(
         console.print(
             f"time {result.elapsed_s:.1f} s, score {score}, collisions {result.collisions}, "
             f"driven {result.distance_m:.1f} m; {result.sim_time_s:.0f} s simulated in {result.wall_s:.0f} s wall; "
-            f"{result.messages_recorded} messages recorded ({result.messages_dropped} dropped) to {result.recording}"
+            f"{result.messages_recorded} messages recorded ({result.messages_dropped} dropped, "
+            f"{sum(result.messages_missing.values())} sent but not seen) to {result.recording}"
         )
     raise typer.Exit(0 if result.destination_touched else 1)
 

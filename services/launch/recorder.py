@@ -8,7 +8,9 @@ channels in Foxglove's schemas make the standard panels work: the camera as
 ``foxglove.LocationFix`` (``<gps key>/foxglove``, for the Map panel) and the
 pose as ``foxglove.PoseInFrame`` (``<pose key>/foxglove``, for the 3D panel).
 Samples are queued from Zenoh's threads and written by one writer thread;
-``counts`` says what was seen per key, ``dropped`` what could not be written.
+``counts`` says what was seen per key, ``dropped`` what could not be written,
+and ``missing()`` compares what was seen with what each publisher says it
+sent in its health counters (``out.<key>``).
 """
 
 from __future__ import annotations
@@ -92,6 +94,8 @@ class Recorder:
         self.channels: dict[str, int] = {}
         self.counts: Counter[str] = Counter()
         self.specs: dict[str, keys.KeySpec | None] = {}
+        self.health: dict[str, tuple[dict[str, int], Counter[str]]] = {}
+        """Per service: its last Health counters, and what had been recorded when it arrived."""
         self.dropped = 0
         self.inbox: queue.Queue[tuple[str, bytes, bytes | None, int] | None] = queue.Queue(maxsize=200_000)
         self.thread = threading.Thread(target=self._write, name="mcap-writer", daemon=True)
@@ -152,6 +156,8 @@ class Recorder:
             return
         message = json.loads(payload) if payload else {}
         stamp = int(message.get("header", {}).get("stamp_ns", log_ns)) if isinstance(message, dict) else log_ns
+        if spec is keys.HEALTH and isinstance(message, dict) and "service" in message:
+            self.health[message["service"]] = (dict(message.get("counters", {})), Counter(self.counts))
         model = spec.model
         channel = self._channel(key, model.__name__, model.model_json_schema)
         self.writer.add_message(channel, log_ns, payload or b"{}", stamp, seq)
@@ -168,6 +174,23 @@ class Recorder:
                     "pose": {"position": p, "orientation": {a: q[a] for a in "xyzw"}}}  # fmt: skip
             extra = self._channel(f"{key}/foxglove", "foxglove.PoseInFrame", lambda: FOXGLOVE["foxglove.PoseInFrame"])
             self.writer.add_message(extra, log_ns, json.dumps(pose).encode(), stamp, seq)
+
+    def missing(self) -> dict[str, int]:
+        """Per key with one publisher: what its publisher said it sent (its last health report) that was not
+        recorded by the time that report arrived. Empty: nothing lost."""
+        out: dict[str, int] = {}
+        for spec in keys.REGISTRY_KEYS:
+            owner = spec.publisher
+            if owner == keys.EXECUTIVE:
+                owner = next((name for name in ("simulator", "gateway") if name in self.health), owner)
+            if set(spec.fields) - {"robot"} or owner not in self.health:
+                continue
+            counters, seen = self.health[owner]
+            sent = counters.get(f"out.{spec.template}", 0)
+            lost = sent - seen.get(spec.template, 0)
+            if lost > 0:
+                out[spec.template] = lost
+        return out
 
     def close(self) -> None:
         """Stop listening, write what is queued, finish the file."""

@@ -62,6 +62,8 @@ class Result:
     messages_dropped: int
     reason: str
     cpu_s: dict[str, float] = field(default_factory=dict)
+    messages_missing: dict[str, int] = field(default_factory=dict)
+    """Per key: sent by its publisher (its last health report) but not recorded by then."""
 
     def as_json(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -170,6 +172,7 @@ def run(
         messages_dropped=recorder.dropped,
         reason=reason,
         cpu_s=cpu,
+        messages_missing=recorder.missing(),
     )
 
 

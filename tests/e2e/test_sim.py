@@ -37,6 +37,8 @@ def test_magellan_sim_touches_the_destination_and_records_everything(tmp_path: P
     assert result["score_s"] <= result["elapsed_s"]
     assert [s for _, s in result["states"]][:3] == ["wait_start_button", "define_origin", "setup"]
     assert result["messages_dropped"] == 0
+    # against what each publisher says it sent (its last health report); a few may still be in flight then
+    assert sum(result["messages_missing"].values()) <= 5, result["messages_missing"]
     # the recording, read back with the mcap reader
     counts: Counter[str] = Counter()
     schemas: dict[str, tuple[str, str]] = {}
