@@ -8,6 +8,10 @@ import cv2
 import numpy as np
 import pytest
 
+from services.common.geomap import load_course
+from services.simulator.camera import Camera as Renderer
+from services.simulator.settings import COURSES, RobotParams
+from services.simulator.world import World
 from services.vision.calibrate import fit, read, write
 from services.vision.dataset import generate
 from services.vision.detector import (
@@ -194,3 +198,42 @@ def test_calibration_fits_and_round_trips(tmp_path) -> None:
     whole, body = read(path)
     assert body == pytest.approx(found.body_coefficients, abs=1e-5)
     assert whole == pytest.approx(found.coefficients, abs=1e-5)
+
+
+def test_the_tracker_on_a_rendered_frame_sequence_follows_the_cone_then_resets_when_it_is_gone() -> None:
+    course, geomap = load_course(COURSES / "open_field.toml")
+    robot = RobotParams()
+    world = World(course, geomap, robot)
+    renderer = Renderer(world, width_px=640, height_px=480, fx_px=robot.camera_fx_px,
+                        mount_height_m=robot.camera_height_m, lighting="day", noise_sigma=3.0, jpeg_quality=80,
+                        rng=np.random.default_rng(4))  # fmt: skip
+    camera = Camera(640, 480, renderer.fx, renderer.fy, renderer.cx, renderer.cy)
+    detector, tracker = Detector(TABLE), Tracker(TABLE.tracking, TABLE.shape)
+    cone = (15.0, 25.0)
+    yaw = math.atan2(25.0 - 18.0, 15.0 - 9.0)
+    t, states, errors = 0.0, [], []
+
+    def frame(x: float, y: float, heading: float) -> np.ndarray:
+        jpeg = renderer.encode(renderer.render((x, y, heading)))
+        return np.asarray(cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR), np.uint8)
+
+    # approaching at 1 m/s, 10 frames a second: the track follows, inside its region of interest
+    for k in range(30):
+        x, y = 9.0 + 0.1 * k * math.cos(yaw), 18.0 + 0.1 * k * math.sin(yaw)
+        tracker.predict(0.1, 1.0, 0.0)
+        roi = tracker.roi(camera) if tracker.tracking else None
+        found = detector.detect(frame(x, y, yaw), camera, roi)
+        states.append(tracker.update(found[0] if found else None, t))
+        t += 0.1
+        true = math.dist((x + 0.35 * math.cos(yaw), y + 0.35 * math.sin(yaw)), cone)
+        errors.append(abs(states[-1].distance_m - true) / true)
+        assert states[-1].tracking and errors[-1] < 0.15
+    assert sum(s.updated for s in states) >= 27 and float(np.mean(errors)) < 0.10
+    # the rover turns away: five frames without the cone abandon the track, and the full frame is searched
+    for _ in range(5):
+        tracker.predict(0.1, 0.0, 0.0)
+        away = detector.detect(frame(x, y, yaw + math.pi), camera)
+        state = tracker.update(away[0] if away else None, t)
+    assert not state.tracking and tracker.abandoned == 1 and tracker.roi(camera) is None
+    found = detector.detect(frame(x, y, yaw), camera)
+    assert tracker.update(found[0], t).tracking, "facing it again, a new track starts from the full frame"
