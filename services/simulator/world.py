@@ -131,6 +131,9 @@ class World:
             ],
         )
         self.bar.sensor = True
+        # the contact bar is part of the rover: what it touches, the rover touched (a cone pressed by the bar
+        # is touched even if the hull stops a few centimetres short of it)
+        self.bar.collision_type = ROBOT
         self.space.add(self.body, self.hull, self.bar)
         # The wheels drive the body through a kinematic control body (pymunk's tank pattern): the
         # joints make the body follow the commanded velocity with at most the traction force, so
