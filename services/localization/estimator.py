@@ -29,7 +29,7 @@ import numpy as np
 
 from schemas.messages import EstimateStatus, FilterKind
 from services.localization.filters import Filter, Geometry, make_filter
-from services.localization.model import DIM, GRAVITY_MPS2, Array, Q, R, V, euler_jacobian, triad, yaw_of
+from services.localization.model import DIM, GRAVITY_MPS2, Array, Q, R, V, euler_jacobian, triad
 from services.localization.settings import LocalizationTable
 
 TOLERANCE_S = 1e-3
@@ -48,10 +48,6 @@ class Estimate:
     filter: FilterKind
     gps_age_s: float | None
     gps_bias_m: float = 0.0
-
-    @property
-    def yaw_rad(self) -> float:
-        return yaw_of(self.x[Q])
 
     @property
     def horizontal_sigma_m(self) -> float:

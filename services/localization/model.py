@@ -29,19 +29,6 @@ DIM = 10
 GRAVITY_MPS2 = 9.80665
 
 
-def omega_matrix(w: Array) -> Array:
-    """Omega(w), with ``q_dot = Omega(w) q / 2`` for a body-to-world quaternion and body rate w."""
-    wx, wy, wz = w
-    return np.array(
-        [
-            [0.0, -wx, -wy, -wz],
-            [wx, 0.0, wz, -wy],
-            [wy, -wz, 0.0, wx],
-            [wz, wy, -wx, 0.0],
-        ]
-    )
-
-
 def quaternion_step(w: Array, dt: float) -> Array:
     """The 4x4 matrix exp(Omega(w) dt / 2) of Eq. 5a, in closed form."""
     wx, wy, wz = float(w[0]), float(w[1]), float(w[2])
@@ -252,9 +239,3 @@ def process_jacobian(x: Array, dt: float, gyro: Array, wheels: tuple[float, floa
     jac[8, Q] = speed * math.cos(theta) * grad
     jac[9, 9] = 1.0
     return jac
-
-
-def body_rate_from_wheels(wheels: tuple[float, float], r: float, b: float) -> float:
-    """omega_z of Eq. 5c (the third row), rad/s."""
-    left, right = wheels
-    return r / (2.0 * b) * (right - left)

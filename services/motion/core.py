@@ -97,6 +97,8 @@ class MotionCore:
         self.gains = Gains(t.k1, t.k2, t.k3)
         self.mode = Mode.IDLE
         self.route: list[Point] = []
+        self.follow_from: Pose | None = None
+        """Where the robot was when following began: the first segment starts there."""
         self.route_id = 0
         self.following_id = -1
         self.segment: tuple[Point, Point] | None = None
@@ -137,7 +139,7 @@ class MotionCore:
         if speed_mps is not None:
             self.cruise = speed_mps
         self.mode = Mode.FOLLOW
-        self.pose_at_start = pose
+        self.follow_from = pose
         self._start_route()
 
     def approach(self, speed_mps: float | None = None) -> None:
@@ -161,10 +163,7 @@ class MotionCore:
     def _start_route(self) -> None:
         self.following_id = self.route_id
         self.next_index = 1
-        start = self.route[0]
-        pose = getattr(self, "pose_at_start", None)
-        if pose is not None:
-            start = (pose[0], pose[1])
+        start = self.route[0] if self.follow_from is None else (self.follow_from[0], self.follow_from[1])
         self._begin_segment(start, self.route[1])
 
     def _begin_segment(self, a: Point, b: Point) -> None:

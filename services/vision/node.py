@@ -32,8 +32,6 @@ from services.vision.tracker import Tracker
 
 NAME = "vision"
 log = logging.getLogger(__name__)
-WHEEL_RADIUS_M = 0.10
-HALF_TRACK_M = 0.25
 
 
 class Vision:
@@ -70,10 +68,10 @@ class Vision:
         self.wake.set()
 
     def on_wheels(self, message: WheelOdometry) -> None:
-        left = message.left_angular_velocity_rps * WHEEL_RADIUS_M
-        right = message.right_angular_velocity_rps * WHEEL_RADIUS_M
+        r, b = self.table.wheel_radius_m, self.table.half_track_m
+        left, right = message.left_angular_velocity_rps * r, message.right_angular_velocity_rps * r
         with self.lock:
-            self.odometry = ((left + right) / 2.0, (right - left) / (2.0 * HALF_TRACK_M))
+            self.odometry = ((left + right) / 2.0, (right - left) / (2.0 * b))
 
     def on_bumper(self, message: Bumper) -> None:
         was, self.bumper = self.bumper, message.pressed

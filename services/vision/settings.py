@@ -87,6 +87,8 @@ class VisionTable(Section):
     body_distance_coefficients: tuple[float, float, float] = Field(
         default=(-2.5747, 1.4692, -0.0314), description="The same, when only the body below the band was segmented."
     )
+    wheel_radius_m: float = Field(default=0.10, gt=0.0, le=1.0, description="For the odometry of Eq. 27.")
+    half_track_m: float = Field(default=0.25, gt=0.0, le=2.0)
     search_on_start: bool = Field(default=False, description="Detect from the start, without a search action.")
     contact_window_m: float = Field(default=0.9, gt=0.0, description="Contact is the cone if it is this near.")
 

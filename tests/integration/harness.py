@@ -10,7 +10,6 @@ import contextlib
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -25,16 +24,9 @@ import zenoh
 from services.common.client import ServiceClient
 from services.common.session import open_session
 from services.common.settings import ZenohSettings
+from services.launch.launcher import free_port
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def free_port() -> int:
-    """A TCP port on loopback that was free a moment ago."""
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        port: int = sock.getsockname()[1]
-        return port
 
 
 def wait_for(predicate: Callable[[], Any], *, timeout_s: float, what: str, period_s: float = 0.05) -> Any:

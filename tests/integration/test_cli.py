@@ -12,7 +12,8 @@ from services import keytable
 from services.common.client import ServiceClient
 from services.common.session import open_session
 from services.common.settings import ZenohSettings
-from tests.integration.harness import ROOT, free_port, wait_for
+from services.launch.launcher import free_port
+from tests.integration.harness import ROOT, wait_for
 
 MAGELLAN = str(Path(sys.executable).parent / "magellan")
 

@@ -15,9 +15,10 @@ from schemas.messages import CameraFrameHeader, GpsFix
 from services.common.codec import encode
 from services.common.session import open_session
 from services.common.settings import ZenohSettings
+from services.launch.launcher import free_port
 from services.launch.recorder import Recorder
 from services.launch.replay import replay
-from tests.integration.harness import Hub, free_port, wait_for
+from tests.integration.harness import Hub, wait_for
 
 
 def test_a_recording_replays_what_was_published(hub: Hub, tmp_path: Path) -> None:
