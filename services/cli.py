@@ -98,6 +98,9 @@ def sim(
     as_json: Annotated[bool, typer.Option("--json", help="print the result as one JSON object")] = False,
     run_dir: Annotated[Path | None, typer.Option(help="where logs and run.mcap go (default runs/<time>)")] = None,
     verbose: Annotated[bool, typer.Option(help="stream every service's log lines")] = False,
+    profile: Annotated[
+        str, typer.Option(help="launch profile: sim, or emulated (the gateway on emulated serial hardware, 1x)")
+    ] = "sim",
 ) -> None:
     """Run the simulated RoboMagellan course with every service as its own process; exit 0 if the destination
     cone was touched."""
@@ -129,7 +132,7 @@ def sim(
         )
 
     try:
-        result = run_sim(chosen, speed=speed, seed=seed, timeout_s=timeout, run_dir=directory,
+        result = run_sim(chosen, speed=speed, seed=seed, timeout_s=timeout, run_dir=directory, profile=profile,
                          echo=echo if verbose else None, on_progress=None if as_json else show)  # fmt: skip
     except FileError as error:
         status_line.stop()

@@ -113,22 +113,40 @@ class Publisher(Generic[M]):
 
 
 class ConditionPublisher:
-    """Raises and clears one condition of this module on its condition key."""
+    """Raises and clears one condition of this module on its condition key.
+
+    The last state is published again with every health message, so a
+    subscriber that joins late (an orchestrator restarted, or started after
+    the sensors on the robot) learns every condition within one health period.
+    """
 
     def __init__(self, node: Node, name: str) -> None:
         self.name = name
         self._node = node
         self._pub: Publisher[ConditionEvent] = node.publisher(keys.CONDITION, service=node.name, name=name)
         self.active: bool | None = None
+        self._last: tuple[dict[str, float | int | bool | str], str] = ({}, "")
+        self._lock = threading.Lock()
 
     def publish(
         self, active: bool, *, values: dict[str, float | int | bool | str] | None = None, detail: str = ""
     ) -> None:
         """Publish the condition's state now."""
-        self.active = active
+        with self._lock:
+            self.active, self._last = active, (values or {}, detail)
+            self._put()
+
+    def refresh(self) -> None:
+        """Publish the last state again (nothing before the first)."""
+        with self._lock:
+            if self.active is not None:
+                self._put()
+
+    def _put(self) -> None:
+        values, detail = self._last
         self._pub.put(
             ConditionEvent(
-                header=self._node.header(), condition=self.name, active=active, values=values or {}, detail=detail
+                header=self._node.header(), condition=self.name, active=bool(self.active), values=values, detail=detail
             )
         )
 
@@ -168,6 +186,7 @@ class Node:
         self._declared: list[Any] = []
         self._actions: dict[str, _Action] = {}
         self._conditions: dict[str, RegistryEntry] = {}
+        self._condition_publishers: list[ConditionPublisher] = []
         self._publishes: set[str] = set()
         self._subscribes: set[str] = set()
         self._last_warning: dict[str, float] = {}
@@ -306,7 +325,9 @@ class Node:
         self._conditions[name] = RegistryEntry(
             name=name, kind="condition", description=description, params_schema=schema
         )
-        return ConditionPublisher(self, name)
+        publisher = ConditionPublisher(self, name)
+        self._condition_publishers.append(publisher)
+        return publisher
 
     def registry(self) -> RegistryReply:
         """What this service declares, as its registry query answers it."""
@@ -409,6 +430,8 @@ class Node:
                 last_error=self._last_error[:1024] if self._last_error else None,
             )
         )
+        for condition in self._condition_publishers:
+            condition.refresh()
 
     def every(self, period_s: float, callback: Callable[[int], None], *, name: str) -> None:
         """Call ``callback(now_ns)`` every ``period_s`` of the node's clock (sim time in simulation)."""

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -43,6 +44,17 @@ def free_port() -> int:
         return port
 
 
+def _ports(profile: Profile) -> dict[str, str]:
+    """A free loopback port for each ``{port_NAME}`` the profile names (the same port everywhere it appears)."""
+    texts = [
+        text
+        for spec in profile.services
+        for text in (*spec.args, *spec.settings.values(), *spec.env.values())
+    ]
+    names = sorted(set(re.findall(r"\{(port_[a-z0-9_]+)\}", " ".join(texts))))
+    return {name: str(free_port()) for name in names}
+
+
 @dataclass
 class Running:
     """A started service."""
@@ -67,7 +79,8 @@ class Launcher:
         robot: str = "bruce",
         echo: Callable[[str, str, str], None] | None = None,
     ) -> None:
-        self.profile, self.variables, self.run_dir = profile, variables, run_dir
+        self.profile, self.run_dir = profile, run_dir
+        self.variables = {"run_dir": str(run_dir.resolve()), **variables, **_ports(profile)}
         self.robot = robot
         self.echo = echo
         run_dir.mkdir(parents=True, exist_ok=True)

@@ -2,8 +2,9 @@
 
 A profile lists services, each with its module, arguments, extra settings
 (``--set`` pairs), environment, restart policy and the services it waits
-for. ``{course}``, ``{speed}``, ``{seed}`` and ``{root}`` in arguments are
-replaced by the run's values. ``load_profile`` refuses a bad file with its
+for. ``{course}``, ``{speed}``, ``{seed}`` and ``{run_dir}`` in arguments,
+settings and environment are replaced by the run's values, and each
+``{port_NAME}`` by a free loopback port (one per name). ``load_profile`` refuses a bad file with its
 path, line and reason; a dependency on an unknown service or a cycle is
 refused the same way.
 """

@@ -72,6 +72,8 @@ class Simulation:
         )
         self.phi = [0.0, 0.0]  # true wheel speeds (left, right), rad/s
         self.voltage = (0.0, 0.0)
+        self.voltage_input: tuple[float, float] | None = None
+        """Motor voltages from outside (the gateway's emulator: the speed loop runs in the gateway)."""
         self.v_mps = 0.0
         self.omega_rps = 0.0
         self.gps = GpsModel(course.noise, course.origin, rng_gps)
@@ -125,6 +127,10 @@ class Simulation:
         """Wheel-speed setpoints arrived (``actuators/wheel_speeds``)."""
         self.controller.command(self.t_ns, left_rps, right_rps)
 
+    def apply_voltage(self, left_v: float, right_v: float) -> None:
+        """Drive the motors with these voltages from now on, bypassing the simulator's own speed loop."""
+        self.voltage_input = (left_v, right_v)
+
     def set_estop(self, engaged: bool) -> None:
         """The e-stop key."""
         self.controller.set_estop(engaged)
@@ -142,7 +148,11 @@ class Simulation:
     def step(self) -> list[Output]:
         """Advance one physics step; the messages due at the new time."""
         dt = self.dt
-        (left, right) = self.voltage = self.controller.update(self.t_ns, self.phi[0], self.phi[1], dt)
+        if self.voltage_input is None:
+            self.voltage = self.controller.update(self.t_ns, self.phi[0], self.phi[1], dt)
+        else:
+            self.voltage = self.voltage_input
+        left, right = self.voltage
         x0, y0, _ = self.world.pose()
         friction, slip = self.world.terrain_at(x0, y0)
         for side, u in ((0, left), (1, right)):

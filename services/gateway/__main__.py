@@ -1,0 +1,5 @@
+import sys
+
+from services.gateway.node import main
+
+sys.exit(main())

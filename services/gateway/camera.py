@@ -1,0 +1,120 @@
+"""The forward camera: OpenCV VideoCapture to JPEG frames, exactly as the simulator publishes them.
+
+``source`` is a device index (``0`` is ``/dev/video0``), a device path, a
+file or a stream URL (an IP camera's MJPEG, or the emulator's). Frames are
+read as fast as the camera gives them and the newest is published at
+``rate_hz``: a slow consumer never builds a queue of stale images. A frame
+of the wrong size is resized to the calibrated one (the intrinsics in the
+header describe the calibrated size). A source that stops giving frames
+is released and opened again every ``reopen_period_s``.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import cv2
+
+from schemas.base import Header
+from schemas.messages import CameraFrameHeader
+from services.common.codec import Counters
+from services.gateway.settings import CameraParams
+
+log = logging.getLogger(__name__)
+FAILED_READS = 10
+"""This many failed reads in a row and the source is reopened."""
+
+
+def open_capture(source: str) -> Any:
+    """A VideoCapture for a device index, path or URL (opened, or ``isOpened()`` false)."""
+    if source.isdigit():
+        capture = cv2.VideoCapture(int(source))
+    else:
+        capture = cv2.VideoCapture(source, cv2.CAP_FFMPEG if "://" in source else cv2.CAP_ANY)
+    return capture
+
+
+class CameraReader:
+    """Reads a VideoCapture on its own thread and publishes JPEG frames with their header."""
+
+    def __init__(
+        self,
+        params: CameraParams,
+        publish: Callable[[CameraFrameHeader, bytes], None],
+        now_ns: Callable[[], int],
+        counters: Counters,
+    ) -> None:
+        self.params, self.publish, self.now_ns, self.counters = params, publish, now_ns, counters
+
+    def header(self, stamp_ns: int) -> CameraFrameHeader:
+        """The attachment of a frame taken at ``stamp_ns``."""
+        p = self.params
+        return CameraFrameHeader(
+            header=Header(stamp_ns=stamp_ns, frame_id="camera"),
+            width_px=p.width_px,
+            height_px=p.height_px,
+            fx_px=p.fx_px,
+            fy_px=p.fy_px,
+            cx_px=p.cx_px,
+            cy_px=p.cy_px,
+            mount_height_m=p.mount_height_m,
+        )
+
+    def encode(self, image: Any) -> bytes:
+        """JPEG bytes of a frame at the calibrated size."""
+        p = self.params
+        if image.shape[1] != p.width_px or image.shape[0] != p.height_px:
+            self.counters.add("camera.resized")
+            image = cv2.resize(image, (p.width_px, p.height_px), interpolation=cv2.INTER_AREA)
+        ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, p.jpeg_quality])
+        if not ok:
+            raise RuntimeError("JPEG encoding failed")
+        return bytes(data)
+
+    def run(self, stop: threading.Event) -> None:
+        """The worker loop: open, read, publish at the rate, reopen on failure."""
+        warned = False
+        while not stop.is_set():
+            capture = open_capture(self.params.source)
+            if not capture.isOpened():
+                if not warned:
+                    log.warning("camera: cannot open %s; retrying", self.params.source)
+                    warned = True
+                self.counters.add("camera.open_failures")
+                capture.release()
+                stop.wait(self.params.reopen_period_s)
+                continue
+            warned = False
+            log.info("camera: opened %s", self.params.source)
+            try:
+                self._serve(capture, stop)
+            finally:
+                capture.release()
+
+    def _serve(self, capture: Any, stop: threading.Event) -> None:
+        if self.params.source.isdigit():
+            capture.set(cv2.CAP_PROP_FRAME_WIDTH, self.params.width_px)
+            capture.set(cv2.CAP_PROP_FRAME_HEIGHT, self.params.height_px)
+        period = 1.0 / self.params.rate_hz
+        next_at = time.monotonic()
+        failures = 0
+        while not stop.is_set():
+            ok, image = capture.read()
+            if not ok or image is None:
+                failures += 1
+                self.counters.add("camera.failed_reads")
+                if failures >= FAILED_READS:
+                    log.warning("camera: %s gives no frames; reopening", self.params.source)
+                    return
+                stop.wait(0.05)
+                continue
+            failures = 0
+            now = time.monotonic()
+            if now < next_at - 0.3 * period:
+                continue  # the camera is faster than the rate: keep only the newest (30 % jitter allowed)
+            next_at = max(now, next_at + period)
+            self.publish(self.header(self.now_ns()), self.encode(image))
