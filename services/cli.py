@@ -7,7 +7,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 import zenoh
@@ -433,14 +433,20 @@ def vision_calibrate(
 def router(
     listen: Annotated[list[str] | None, typer.Option("--listen", "-l", help="endpoint(s) to listen on")] = None,
     mode: Annotated[str, typer.Option(help="router (default) or peer")] = "router",
+    config: Annotated[Path | None, typer.Option(help="Zenoh json5 config (deploy/zenoh/robot-router.json5)")] = None,
 ) -> None:
-    """Hold a Zenoh meeting point (a router, no zenohd needed) until Ctrl-C."""
+    """Hold a Zenoh meeting point (a router, no zenohd needed) until Ctrl-C; speaks sd_notify under systemd."""
+    from services.common.systemd import Notifier  # noqa: PLC0415
+
     if mode not in ("router", "peer"):
         errors.print(f"[red]--mode must be router or peer, not {mode!r}[/red]")
         raise typer.Exit(2)
-    endpoints = listen or [DEFAULT_LOCATOR]
+    endpoints = listen or ([] if config else [DEFAULT_LOCATOR])
+    given: dict[str, Any] = {"listen": endpoints} if endpoints else {}
+    if config is None:
+        given["connect"] = []
     try:
-        settings = ZenohSettings(mode=ZenohMode(mode), listen=endpoints, connect=[])
+        settings = ZenohSettings(mode=ZenohMode(mode), config_file=config, **given)
         session = open_session(settings)
     except (ValueError, zenoh.ZError) as error:
         errors.print(f"[red]cannot open the {mode}: {error}[/red]")
@@ -448,9 +454,62 @@ def router(
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    console.print(f"zenoh {mode} {session.zid()} listening on {', '.join(endpoints)}; Ctrl-C stops it")
-    stop.wait()
+    where = ", ".join(endpoints) if endpoints else f"the endpoints of {config}"
+    console.print(f"zenoh {mode} {session.zid()} listening on {where}; Ctrl-C stops it")
+    notifier = Notifier()
+    notifier.ready(f"zenoh {mode} {session.zid()}")
+    while not stop.wait(notifier.watchdog_period_s or 3600.0):
+        notifier.ping()
+    notifier.stopping()
     session.close()
+
+
+deploy_app = typer.Typer(
+    help="Render deployments: systemd units for the robot, the compose file.", no_args_is_help=True
+)
+app.add_typer(deploy_app, name="deploy")
+
+
+@deploy_app.command("systemd")
+def deploy_systemd(
+    prefix: Annotated[Path, typer.Option(help="install path on the robot: the checkout with its .venv")] = Path(
+        "/opt/magellan"
+    ),
+    output: Annotated[Path, typer.Option("--output", "-o", help="where the unit files go")] = Path("build/systemd"),
+    profile: Annotated[str, typer.Option(help="the launch profile the units come from")] = "robot",
+) -> None:
+    """Write one systemd unit per service of PROFILE, the router's, magellan.target and the sysusers file."""
+    from schemas.files import FileError  # noqa: PLC0415
+    from services.launch.deploy import write_systemd  # noqa: PLC0415
+    from services.launch.profile import load_profile  # noqa: PLC0415
+
+    try:
+        spec, path = load_profile(profile)
+    except FileError as error:
+        errors.print(str(error), markup=False, highlight=False)
+        raise typer.Exit(2) from None
+    written = write_systemd(spec, prefix.resolve() if not prefix.is_absolute() else prefix, output)
+    for file in written:
+        console.print(f"wrote {file}")
+    console.print(
+        f"from {path}; install: sudo cp {output}/*.service {output}/*.target /etc/systemd/system/ && "
+        f"sudo cp {output}/magellan.sysusers /usr/lib/sysusers.d/magellan.conf && sudo systemd-sysusers && "
+        "sudo systemctl daemon-reload && sudo systemctl enable --now magellan.target"
+    )
+
+
+@deploy_app.command("compose")
+def deploy_compose(
+    output: Annotated[Path, typer.Option("--output", "-o", help="the compose file")] = Path("deploy/compose.yaml"),
+    profile: Annotated[str, typer.Option(help="the launch profile it comes from")] = "sim",
+) -> None:
+    """Write the compose file (a container per service around a Zenoh router) from a launch profile."""
+    from services.launch.deploy import compose_text  # noqa: PLC0415
+    from services.launch.profile import load_profile  # noqa: PLC0415
+
+    spec, path = load_profile(profile)
+    output.write_text(compose_text(spec))
+    console.print(f"wrote {output} from {path}")
 
 
 @fsm_app.command("check")

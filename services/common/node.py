@@ -46,6 +46,7 @@ from services.common.codec import Counters, DecodeError, decode, encode
 from services.common.errors import ActionError
 from services.common.session import open_session
 from services.common.settings import CommonSettings
+from services.common.systemd import Notifier
 
 log = logging.getLogger(__name__)
 
@@ -196,6 +197,7 @@ class Node:
         self._threads: list[threading.Thread] = []
         self._workers: list[tuple[str, Callable[[threading.Event], None]]] = []
         self._header_seq = 0
+        self.systemd = Notifier()
         self._health = self.publisher(keys.HEALTH, service=name)
         self._declared.append(
             self.session.declare_queryable(keys.REGISTRY.key(robot=self.robot, service=name), self._on_registry_query)
@@ -478,6 +480,11 @@ class Node:
 
             signal.signal(signal.SIGINT, handle)
             signal.signal(signal.SIGTERM, handle)
+        if self.systemd.watchdog_period_s:
+            # pinged from the main loop on the robot's wall clock (the health thread's in simulation, where the
+            # main loop waits on sim time), and only while every worker thread is alive
+            timers = self._health_timers if isinstance(self.clock, SimClock) else self.timers
+            timers.add(self.systemd.watchdog_period_s, self._watchdog_ping, name="systemd-watchdog")
         self._start_thread(self._serve_actions, "actions")
         self._start_thread(lambda: self._health_timers.run(self.stop_event), "health")
         for name, target in self._workers:
@@ -485,8 +492,14 @@ class Node:
         # Alive means ready: everything is declared and the loops run.
         self._token = self.session.liveliness().declare_token(keys.ALIVE.key(robot=self.robot, service=self.name))
         log.info("running (robot %s, clock %s)", self.robot, self.settings.clock.source)
+        self.systemd.ready(f"serving as {self.name} of {self.robot}")
         self.timers.run(self.stop_event)
+        self.systemd.stopping()
         return 0
+
+    def _watchdog_ping(self, _now: int) -> None:
+        if all(thread.is_alive() for thread in self._threads):
+            self.systemd.ping()
 
     def close(self) -> None:
         """Undeclare everything and close the session (idempotent)."""

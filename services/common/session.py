@@ -10,13 +10,26 @@ from services.common.settings import ZenohMode, ZenohSettings
 
 
 def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
-    """A ``zenoh.Config`` from the settings: the json5 file first, then the typed fields over it."""
-    config = zenoh.Config.from_file(str(settings.config_file)) if settings.config_file else zenoh.Config()
-    config.insert_json5("mode", json.dumps(settings.mode.value))
-    config.insert_json5("connect/endpoints", json.dumps(settings.connect))
-    config.insert_json5("listen/endpoints", json.dumps(settings.listen))
-    config.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
-    if settings.mode is ZenohMode.PEER:
+    """A ``zenoh.Config`` from the settings: the json5 file first, then the typed fields over it.
+
+    With a file, only the fields that were set (flags, settings file, environment) override it, so a
+    profile under ``deploy/zenoh/`` keeps its mode and endpoints unless told otherwise.
+    """
+    if settings.config_file:
+        config = zenoh.Config.from_file(str(settings.config_file))
+        chosen = settings.model_fields_set
+    else:
+        config, chosen = zenoh.Config(), set(ZenohSettings.model_fields)
+    fields = {
+        "mode": ("mode", settings.mode.value),
+        "connect": ("connect/endpoints", settings.connect),
+        "listen": ("listen/endpoints", settings.listen),
+        "multicast_scouting": ("scouting/multicast/enabled", settings.multicast_scouting),
+    }
+    for name, (path, value) in fields.items():
+        if name in chosen:
+            config.insert_json5(path, json.dumps(value))
+    if settings.mode is ZenohMode.PEER and "mode" in chosen:
         # Peers that meet at one locator learn of each other by gossip and mesh directly.
         config.insert_json5("scouting/gossip/enabled", "true")
     return config

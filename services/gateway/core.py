@@ -118,7 +118,11 @@ class GatewayCore:
         previous, self.last_odometry = self.last_odometry, frame
         if previous is not None:
             estimate = self._speeds(_counts(previous), _counts(frame))
-            if estimate is not None:
+            if estimate is None:
+                self.counters[
+                    "odometry_gaps" if previous.board_time_us != frame.board_time_us else "board_clock_steps"
+                ] += 1
+            else:
                 self.wheel_speeds, dt = estimate
                 left_v, right_v = self.controller.update(now_ns, *self.wheel_speeds, dt)
                 motor = Motor(_millivolts(left_v), _millivolts(right_v))
@@ -128,7 +132,6 @@ class GatewayCore:
         """Wheel speeds between two (board time, left, right) counts, and the interval; None over a gap."""
         dt = ((b[0] - a[0]) & 0xFFFFFFFF) / US_PER_S
         if not 0.0 < dt <= MAX_PERIOD_S:
-            self.counters["odometry_gaps" if dt > 0 else "board_clock_steps"] += 1
             return None
         per_tick = 2 * math.pi / self.settings.drive.encoder_ticks_per_rev
         return ((b[1] - a[1]) * per_tick / dt, (b[2] - a[2]) * per_tick / dt), dt

@@ -46,11 +46,7 @@ def free_port() -> int:
 
 def _ports(profile: Profile) -> dict[str, str]:
     """A free loopback port for each ``{port_NAME}`` the profile names (the same port everywhere it appears)."""
-    texts = [
-        text
-        for spec in profile.services
-        for text in (*spec.args, *spec.settings.values(), *spec.env.values())
-    ]
+    texts = [text for spec in profile.services for text in (*spec.args, *spec.settings.values(), *spec.env.values())]
     names = sorted(set(re.findall(r"\{(port_[a-z0-9_]+)\}", " ".join(texts))))
     return {name: str(free_port()) for name in names}
 

@@ -71,3 +71,25 @@ def test_magellan_sim_touches_the_destination_and_records_everything(tmp_path: P
                             "-o", str(png)], capture_output=True, text=True, timeout=120)  # fmt: skip
     assert drawn.returncode == 0, drawn.stderr
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 30_000
+
+
+@pytest.mark.timeout(300)
+def test_the_whole_stack_runs_on_the_gateway_with_emulated_hardware(tmp_path: Path) -> None:
+    """Issue 9's "done when": the gateway talks to emulated boards on ptys instead of the simulator, nothing else
+    changes, and the short course is still completed (in real time)."""
+    run_dir = tmp_path / "run"
+    done = subprocess.run(
+        [str(MAGELLAN), "sim", "--profile", "emulated", "--course", str(COURSES / "open_field.toml"), "--json",
+         "--seed", "3", "--timeout", "200", "--run-dir", str(run_dir)],
+        cwd=ROOT, capture_output=True, text=True, timeout=260,
+    )  # fmt: skip
+    assert done.stdout.strip(), done.stderr[-3000:]
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    print({k: result[k] for k in ("destination_touched", "elapsed_s", "score_s", "wall_s", "cpu_s")})
+    assert done.returncode == 0 and result["destination_touched"] and result["final_state"] == "finish", result
+    assert result["messages_dropped"] == 0
+    gateway_log = (run_dir / "gateway.log").read_text()
+    assert "MOTOR_BOARD firmware" in gateway_log and "SENSOR_BOARD firmware" in gateway_log
+    assert "opened http://127.0.0.1" in gateway_log  # the camera came through OpenCV
+    # the functional services ran on the wall clock, as on the robot
+    assert "clock wall" in (run_dir / "localization.log").read_text()

@@ -182,3 +182,15 @@ def test_health_is_published_periodically(hub: Hub) -> None:
     reports = [json.loads(payload) for _, payload in health]
     assert [r["header"]["seq"] for r in reports] == sorted(r["header"]["seq"] for r in reports)
     assert all(r["service"] == "probe" and r["status"] == "ok" for r in reports)
+
+
+def test_a_late_subscriber_learns_the_conditions_within_a_health_period(hub: Hub) -> None:
+    """On the robot the orchestrator may start after the modules: it must still see a raised condition."""
+    hub.start(PROBE, name="probe")
+    hub.wait_alive("probe")
+    hub.session.put(keys.WHEEL_SPEEDS.key(robot="bruce"), command())  # raises commands_seen, once
+    time.sleep(1.0)
+    with hub.collect(keys.CONDITION.pattern(robot="bruce", service="probe")) as late:
+        wait_for(lambda: late, timeout_s=3, what="the condition, published again")
+    event = decode(late[0][1], ConditionEvent)
+    assert (event.condition, event.active, event.values) == ("commands_seen", True, {"count": 1})
