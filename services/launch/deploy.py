@@ -44,6 +44,7 @@ LEVELS = {
 
 HARDENING = """\
 NoNewPrivileges=yes
+PrivateMounts=yes
 ProtectSystem=strict
 ProtectHome=yes
 PrivateTmp=yes
@@ -99,10 +100,15 @@ def _quote(arg: str) -> str:
 
 
 def _devices(spec: ServiceSpec) -> str:
+    """Device access: none, except the gateway's serial links and camera (through the dialout and video groups)."""
     if spec.name != "gateway":
-        return "PrivateDevices=yes\nDevicePolicy=closed"
+        return "PrivateDevices=yes\nDevicePolicy=closed\nPrivateUsers=yes"
     allow = "\n".join(f"DeviceAllow={device} rw" for device in DEVICES)
     return f"PrivateDevices=no\nDevicePolicy=closed\n{allow}\nSupplementaryGroups=dialout video"
+
+
+LOOPBACK_ONLY = "IPAddressDeny=any\nIPAddressAllow=localhost"
+"""A service only talks to the router on loopback; a laptop joins through the router, never a service."""
 
 
 def service_unit(spec: ServiceSpec, prefix: Path, variables: dict[str, str]) -> Unit:
@@ -139,6 +145,7 @@ TimeoutStartSec=90
 TimeoutStopSec=10
 KillSignal=SIGINT
 MemoryMax={MEMORY_MAX}
+{LOOPBACK_ONLY}
 {_devices(spec)}
 {HARDENING.format(state=STATE_DIR, prefix=prefix)}
 

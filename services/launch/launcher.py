@@ -30,7 +30,7 @@ import zenoh
 
 from services.common.client import ServiceClient
 from services.common.session import open_session
-from services.common.settings import ZenohSettings
+from services.common.settings import ZenohMode, ZenohSettings
 from services.launch.profile import ROOT, Profile, ServiceSpec, expand
 
 COLOURS = ("cyan", "magenta", "green", "yellow", "blue", "red", "bright_cyan", "bright_magenta")
@@ -74,14 +74,18 @@ class Launcher:
         *,
         robot: str = "bruce",
         echo: Callable[[str, str, str], None] | None = None,
+        listen: str | None = None,
+        mode: ZenohMode = ZenohMode.PEER,
     ) -> None:
+        """``listen`` and ``mode``: the meeting point (default a peer on a free loopback port; a router on a
+        routable address where services run on several hosts or network namespaces)."""
         self.profile, self.run_dir = profile, run_dir
         self.variables = {"run_dir": str(run_dir.resolve()), **variables, **_ports(profile)}
         self.robot = robot
         self.echo = echo
         run_dir.mkdir(parents=True, exist_ok=True)
-        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.session: zenoh.Session = open_session(ZenohSettings(listen=[self.endpoint], connect=[]))
+        self.endpoint = listen or f"tcp/127.0.0.1:{free_port()}"
+        self.session: zenoh.Session = open_session(ZenohSettings(mode=mode, listen=[self.endpoint], connect=[]))
         self.client = ServiceClient(self.session, robot=robot, caller="launcher")
         self.running: dict[str, Running] = {}
         self.colours = {s.name: COLOURS[i % len(COLOURS)] for i, s in enumerate(profile.services)}
@@ -94,7 +98,8 @@ class Launcher:
         args = expand(spec.args, self.variables)
         for key, value in spec.settings.items():
             args += ["--set", f"{key}={expand([value], self.variables)[0]}"]
-        return [sys.executable, "-m", spec.module, "--connect", self.endpoint, "--robot", self.robot, *args]
+        wrapper = expand(spec.wrapper, self.variables)
+        return [*wrapper, sys.executable, "-m", spec.module, "--connect", self.endpoint, "--robot", self.robot, *args]
 
     def _spawn(self, spec: ServiceSpec, restarts: int = 0) -> Running:
         log_path = self.run_dir / f"{spec.name}.log"

@@ -34,6 +34,11 @@ class ServiceSpec(Model):
     restart: Literal["no", "on-failure", "always"] = "on-failure"
     max_restarts: int = Field(default=3, ge=0, le=100)
     depends_on: list[str] = Field(default_factory=list)
+    wrapper: list[str] = Field(
+        default_factory=list,
+        max_length=16,
+        description="a command the service runs under, e.g. ip netns exec robot, nice -n 5, taskset -c 1",
+    )
 
 
 class Profile(Model):

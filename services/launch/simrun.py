@@ -24,7 +24,7 @@ from schemas.messages import FsmState, RefereeReport
 from services.common.codec import DecodeError, decode
 from services.common.geomap import load_course
 from services.launch.launcher import Launcher
-from services.launch.profile import load_profile
+from services.launch.profile import Profile, load_profile
 from services.launch.recorder import Recorder
 
 FINAL_STATES = {"finish"}
@@ -102,17 +102,18 @@ def run(
     seed: int,
     timeout_s: float,
     run_dir: Path,
-    profile: str = "sim",
+    profile: str | Profile = "sim",
     echo: Callable[[str, str, str], None] | None = None,
     on_progress: Callable[[Progress], None] | None = None,
     robot: str = "bruce",
+    launcher_options: dict[str, Any] | None = None,
 ) -> Result:
-    """One simulated run; the referee's result."""
+    """One simulated run; the referee's result. ``launcher_options`` go to the ``Launcher`` (its meeting point)."""
     course_model, _map = load_course(course)
-    spec, _path = load_profile(profile)
+    spec, _path = load_profile(profile) if not isinstance(profile, Profile) else (profile, None)
     variables = {"course": str(course.resolve()), "speed": f"{speed:g}", "seed": str(seed)}
     started = time.monotonic()
-    launcher = Launcher(spec, variables, run_dir, robot=robot, echo=echo)
+    launcher = Launcher(spec, variables, run_dir, robot=robot, echo=echo, **(launcher_options or {}))
     progress = Progress()
     recorder: Recorder | None = None
     subscribers: list[Any] = []
