@@ -8,7 +8,7 @@ frame says otherwise. Covariances are row-major.
 from __future__ import annotations
 
 from enum import IntEnum, StrEnum
-from typing import Annotated, Literal, Self
+from typing import Annotated, ClassVar, Literal, Self
 
 from pydantic import Field, JsonValue, model_validator
 
@@ -331,6 +331,7 @@ class Clock(Message):
 class GroundTruth(Message):
     """True state of the simulated robot. No functional-level service may read it."""
 
+    schema_version: ClassVar[int] = 2
     position_m: Vector3
     yaw_rad: float
     velocity_body_mps: Vector3
@@ -340,6 +341,9 @@ class GroundTruth(Message):
     in_contact: list[Name] = Field(default_factory=list, max_length=256)
     collisions: int = Field(default=0, ge=0)
     cones_touched: list[Name] = Field(default_factory=list, max_length=64)
+    motors_held: bool = Field(
+        default=True, description="The executive level holds both setpoints at zero (e-stop, or no fresh command)."
+    )
 
 
 class ConeResult(Model):

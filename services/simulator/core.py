@@ -266,4 +266,12 @@ class Simulation:
             in_contact=sorted(self.world.touching)[:256],
             collisions=self.referee.collisions,
             cones_touched=sorted(self.referee.touched_at_s)[:64],
+            motors_held=self.motors_held(),
         )
+
+    def motors_held(self) -> bool:
+        """Whether the motors are being held at zero now (the speed loop's watchdog or e-stop, or the emulated
+        motor board's own watchdog when the gateway drives)."""
+        if self.voltage_input is not None:
+            return self.voltage_input == (0.0, 0.0)
+        return self.controller.stopped(self.t_ns)
