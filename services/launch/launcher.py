@@ -28,6 +28,7 @@ from typing import IO
 
 import zenoh
 
+from schemas import keys
 from services.common.client import ServiceClient
 from services.common.session import open_session
 from services.common.settings import ZenohMode, ZenohSettings
@@ -88,6 +89,10 @@ class Launcher:
         self.session: zenoh.Session = open_session(ZenohSettings(mode=mode, listen=[self.endpoint], connect=[]))
         self.client = ServiceClient(self.session, robot=robot, caller="launcher")
         self.running: dict[str, Running] = {}
+        self.health_seen: dict[str, float] = {}
+        """Wall time of each service's last health message (the watchdog's input)."""
+        self.watchdog_kills: list[tuple[str, float]] = []
+        self._health = self.session.declare_subscriber(keys.HEALTH.pattern(robot=robot), self._on_health)
         self.colours = {s.name: COLOURS[i % len(COLOURS)] for i, s in enumerate(profile.services)}
         self.stopping = False
         self.lock = threading.Lock()
@@ -122,6 +127,30 @@ class Launcher:
                 log.flush()
                 if self.echo is not None:
                     self.echo(name, self.colours[name], raw.decode(errors="replace").rstrip())
+        stream.close()
+
+    def _on_health(self, sample: zenoh.Sample) -> None:
+        parts = str(sample.key_expr).split("/")
+        if len(parts) >= 2:
+            self.health_seen[parts[-2]] = time.monotonic()
+
+    def _watchdog(self) -> None:
+        """SIGKILL a service whose health has been silent for its ``watchdog_s`` (a hung or stopped process);
+        its exit is then handled like any other, by the restart policy. systemd's WatchdogSec does the same
+        on the robot."""
+        now = time.monotonic()
+        for name, running in list(self.running.items()):
+            limit = running.spec.watchdog_s
+            if limit is None or running.process.poll() is not None or self.stopping or name not in self.health_seen:
+                continue  # (a service is watched from its first health message on)
+            last = self.health_seen[name]
+            if now - last > limit:
+                if self.echo:
+                    self.echo(name, self.colours[name], f"no health for {now - last:.1f} s: killing it (watchdog)")
+                self.watchdog_kills.append((name, now))
+                running.process.kill()
+                running.process.wait(timeout=5)
+                self.health_seen.pop(name, None)
 
     def alive(self) -> set[str]:
         return self.client.alive(timeout_s=0.5)
@@ -163,7 +192,8 @@ class Launcher:
                 raise RuntimeError(f"{name} exited with code {code}: see {running.log_path}")
 
     def supervise(self) -> None:
-        """Restart what exited (call periodically)."""
+        """Kill what hung, restart what exited (call periodically)."""
+        self._watchdog()
         self._check_exits()
 
     def cpu_seconds(self) -> dict[str, float]:
@@ -200,5 +230,6 @@ class Launcher:
             if running.reader is not None:
                 running.reader.join(timeout=2)
         with contextlib.suppress(zenoh.ZError):
+            self._health.undeclare()
             self.session.close()
         return codes

@@ -34,6 +34,12 @@ class ServiceSpec(Model):
     restart: Literal["no", "on-failure", "always"] = "on-failure"
     max_restarts: int = Field(default=3, ge=0, le=100)
     depends_on: list[str] = Field(default_factory=list)
+    watchdog_s: float | None = Field(
+        default=None,
+        gt=0.0,
+        le=600.0,
+        description="kill and restart (by the restart policy) a service whose health is silent this long, s",
+    )
     wrapper: list[str] = Field(
         default_factory=list,
         max_length=16,

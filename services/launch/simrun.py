@@ -107,8 +107,10 @@ def run(
     on_progress: Callable[[Progress], None] | None = None,
     robot: str = "bruce",
     launcher_options: dict[str, Any] | None = None,
+    during: Callable[[Launcher, Progress], None] | None = None,
 ) -> Result:
-    """One simulated run; the referee's result. ``launcher_options`` go to the ``Launcher`` (its meeting point)."""
+    """One simulated run; the referee's result. ``launcher_options`` go to the ``Launcher`` (its meeting point);
+    ``during`` is called with the launcher and the progress every 0.2 s of the run (fault injection)."""
     course_model, _map = load_course(course)
     spec, _path = load_profile(profile) if not isinstance(profile, Profile) else (profile, None)
     variables = {"course": str(course.resolve()), "speed": f"{speed:g}", "seed": str(seed)}
@@ -133,6 +135,8 @@ def run(
             launcher.supervise()
             if on_progress:
                 on_progress(progress)
+            if during:
+                during(launcher, progress)
             with progress.lock:
                 state, sim_t = progress.state, progress.sim_time_s
             if state in FINAL_STATES:

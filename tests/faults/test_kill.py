@@ -1,0 +1,123 @@
+"""Processes dying and hanging mid-run: kill -9 or SIGSTOP a functional service during the simulated mission.
+
+For each fault: the motors are held within 300 ms of the command stream stopping (the executive level's
+watchdog), the orchestrator goes to safe stop within 1 s of the lost liveliness (kill -9) or of the
+launcher's health watchdog killing the hung process (SIGSTOP), and once the launcher has restarted the
+service the mission resumes and still touches the destination. Figures come from the run's recording
+(``run.mcap``: wall receipt times and sim-time stamps).
+
+Reduced form (CI): kill -9 motion, SIGSTOP localization. Full form, every functional service with both
+signals: ``make faults`` (``MAGELLAN_FAULTS=full``).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import signal
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from schemas import keys
+from services.launch.launcher import Launcher
+from services.launch.simrun import Progress, run
+from services.simulator.settings import COURSES
+
+FULL = os.environ.get("MAGELLAN_FAULTS") == "full"
+SERVICES = ("localization", "planner", "motion", "vision")
+CASES = (
+    [(name, sig) for name in SERVICES for sig in ("SIGKILL", "SIGSTOP")]
+    if FULL
+    else [("motion", "SIGKILL"), ("localization", "SIGSTOP")]
+)
+COMMAND_PERIOD_S = 0.02
+"""Motion publishes setpoints at 50 Hz: the stream has stopped when the next one was due."""
+WATCHDOG_S = 4.0
+"""The launcher's health watchdog of the functional services in deploy/sim.toml."""
+
+
+@dataclass
+class Injector:
+    """Sends the signal once the robot is on its way to the first cone."""
+
+    service: str
+    sig: signal.Signals
+    at_wall_ns: int | None = None
+    pid: int | None = None
+    started_s: float | None = None
+    restarts: dict[str, int] = field(default_factory=dict)
+
+    def __call__(self, launcher: Launcher, progress: Progress) -> None:
+        if self.at_wall_ns is None:
+            if progress.state == "long_approach" and self.started_s is None:
+                self.started_s = progress.sim_time_s
+            if self.started_s is not None and progress.sim_time_s > self.started_s + 8.0:
+                process = launcher.running[self.service].process
+                self.pid, self.at_wall_ns = process.pid, time.time_ns()
+                os.kill(process.pid, self.sig)
+        self.restarts = {name: r.restarts for name, r in launcher.running.items()}
+
+
+def analyse(recording: Path, fault: Injector) -> dict[str, float | None]:
+    """Latencies of the fault from the recording."""
+    assert fault.at_wall_ns is not None
+    commands: list[tuple[int, int]] = []  # (wall ns received, sim stamp ns)
+    held: list[tuple[int, bool]] = []  # (sim stamp ns, motors held)
+    safe_stop_wall: int | None = None
+    resumed_wall: int | None = None
+    with recording.open("rb") as stream:
+        for _schema, channel, message in make_reader(stream).iter_messages():
+            topic = channel.topic
+            if topic == keys.WHEEL_SPEEDS.key():
+                commands.append((message.log_time, json.loads(message.data)["header"]["stamp_ns"]))
+            elif topic == keys.GROUND_TRUTH.key():
+                truth = json.loads(message.data)
+                held.append((truth["header"]["stamp_ns"], truth["motors_held"]))
+            elif topic == keys.FSM_TRANSITION.key() and message.log_time > fault.at_wall_ns:
+                transition = json.loads(message.data)
+                if transition["to_state"] == "safe_stop" and safe_stop_wall is None:
+                    safe_stop_wall = message.log_time
+                elif safe_stop_wall is not None and transition["from_state"] == "safe_stop" and resumed_wall is None:
+                    resumed_wall = message.log_time
+    result: dict[str, float | None] = {
+        "safe_stop_after_fault_s": None if safe_stop_wall is None else (safe_stop_wall - fault.at_wall_ns) / 1e9,
+        "resumed_after_fault_s": None if resumed_wall is None else (resumed_wall - fault.at_wall_ns) / 1e9,
+        "held_after_stream_stopped_s": None,
+    }
+    # the command stream's gap that follows the fault, in sim time (the watchdog lives in sim time)
+    after = [c for c in commands if c[0] >= fault.at_wall_ns - 200_000_000]
+    for (_w0, s0), (_w1, s1) in itertools.pairwise(after):
+        if s1 - s0 > 500_000_000:
+            stopped_ns = s0 + COMMAND_PERIOD_S * 1e9
+            first_held = next((t for t, h in held if t >= s0 and h), None)
+            if first_held is not None:
+                result["held_after_stream_stopped_s"] = (first_held - stopped_ns) / 1e9
+            break
+    return result
+
+
+@pytest.mark.timeout(400)
+@pytest.mark.parametrize(("service", "sig"), CASES)
+def test_a_service_dies_or_hangs_mid_run_and_the_mission_still_touches_the_destination(
+    service: str, sig: str, tmp_path: Path
+) -> None:
+    fault = Injector(service, signal.Signals[sig])
+    result = run(COURSES / "open_field.toml", speed=6.0, seed=3, timeout_s=300.0, run_dir=tmp_path / "run",
+                 during=fault)  # fmt: skip
+    assert fault.at_wall_ns is not None, "the fault was never injected"
+    figures = analyse(Path(result.recording), fault)
+    print(f"{sig} {service}: {json.dumps(figures)}; restarts {fault.restarts}; "
+          f"destination touched {result.destination_touched} ({result.reason}, {result.final_state})")  # fmt: skip
+    liveliness_limit = 1.0 if sig == "SIGKILL" else WATCHDOG_S + 1.5
+    assert figures["safe_stop_after_fault_s"] is not None and figures["safe_stop_after_fault_s"] <= liveliness_limit
+    if service == "motion":  # its command stream stopped: the executive's watchdog held the motors
+        held = figures["held_after_stream_stopped_s"]
+        assert held is not None and held <= 0.300
+    assert fault.restarts[service] == 1, "the launcher restarted the service once"
+    assert figures["resumed_after_fault_s"] is not None, "the mission resumed after the restart"
+    assert result.destination_touched and result.final_state == "finish", result.reason
