@@ -255,6 +255,29 @@ class GpsJump(Model):
     offset: Point2
 
 
+class SonarStuck(Model):
+    """A scripted sensor fault: one ranger reads ``value_m`` whatever is there (a broken transducer, mud)."""
+
+    index: int = Field(ge=0, lt=32, description="Which ranger, in the order of the sonar scan.")
+    value_m: NonNegative = Field(le=50.0, description="0 for stuck short; the maximum range for stuck open.")
+    start_s: NonNegative = 0.0
+    duration_s: float = Field(default=3600.0, gt=0.0, le=3600.0)
+
+
+class CameraFrozen(Model):
+    """A scripted camera fault: the camera keeps sending the frame it had at ``start_s`` (a driver hang)."""
+
+    start_s: NonNegative
+    duration_s: float = Field(gt=0.0, le=3600.0)
+
+
+class Faults(Model):
+    """Sensor faults of the simulated run (tests/faults, docs/reliability.md)."""
+
+    sonar_stuck: list[SonarStuck] = Field(default_factory=list, max_length=32)
+    camera_frozen: list[CameraFrozen] = Field(default_factory=list, max_length=64)
+
+
 class Noise(Model):
     """Sensor noise of the simulated course; services/simulator/README.md documents each figure's use."""
 
@@ -280,7 +303,7 @@ class Noise(Model):
 class Course(Model):
     """A simulated RoboMagellan course: map, mission, hidden obstacles, terrain, noise."""
 
-    schema_version: ClassVar[int] = 3
+    schema_version: ClassVar[int] = 4
 
     name: Name
     description: str = Field(default="", max_length=2048)
@@ -293,6 +316,7 @@ class Course(Model):
     )
     terrain: list[TerrainPatch] = Field(default_factory=list, max_length=256)
     noise: Noise = Field(default_factory=Noise)
+    faults: Faults = Field(default_factory=Faults)
     lighting: Literal["day", "dusk", "night"] = "day"
     magnetic_declination_deg: float = Field(default=0.0, ge=-180.0, le=180.0, description="East positive.")
     time_limit_s: float = Field(default=600.0, gt=0.0, le=3600.0)

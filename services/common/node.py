@@ -57,6 +57,10 @@ VERSION = "0.1.0"
 _ZENOH_ENCODING = {Encoding.JSON: zenoh.Encoding.APPLICATION_JSON, Encoding.JPEG: zenoh.Encoding.IMAGE_JPEG}
 
 
+RESTART_STEP_S = 5.0
+"""A sensor stamp this far behind the last one is the publisher's clock restarting, not a late message."""
+
+
 class EmptyParams(BaseModel):
     """Parameters of an action that takes none."""
 
@@ -188,6 +192,7 @@ class Node:
         self._actions: dict[str, _Action] = {}
         self._conditions: dict[str, RegistryEntry] = {}
         self._condition_publishers: list[ConditionPublisher] = []
+        self._order_lock = threading.Lock()
         self._publishes: set[str] = set()
         self._subscribes: set[str] = set()
         self._last_warning: dict[str, float] = {}
@@ -250,19 +255,33 @@ class Node:
         self._publishes.add(publisher.key)
         return publisher
 
-    def subscribe(self, spec: KeySpec, callback: Callable[[Any], None], **parts: str) -> None:
+    def subscribe(
+        self, spec: KeySpec, callback: Callable[[Any], None], *, in_order: bool = False, **parts: str
+    ) -> None:
         """Subscribe to ``spec`` and call ``callback`` with each valid message.
 
         Missing key parts become wildcards (``service`` of a condition, say).
         A payload that does not validate is counted under ``rejected.<key>``
         and logged at most once per period; it never reaches ``callback``.
         An exception in ``callback`` is counted and logged, never propagated.
+        ``in_order`` (for a sensor stream with one publisher): a message stamped
+        before the last one accepted is refused the same way (a filter fed an
+        older measurement would step back in time); a stamp more than
+        ``RESTART_STEP_S`` back is the publisher's clock restarting, and accepted.
         """
         if spec.kind is not keys.KeyKind.TOPIC or spec.model is None:
             raise ValueError(f"{spec.template} is not a topic with a model")
         model = spec.model
         expression = spec.pattern(robot=self.robot, **parts)
         counter_in, counter_rej = f"in.{spec.template}", f"rejected.{spec.template}"
+        last_stamp: dict[str, int] = {}
+
+        def out_of_order(key: str, stamp: int) -> bool:
+            previous = last_stamp.get(key)
+            if previous is not None and stamp < previous and previous - stamp <= RESTART_STEP_S * NS_PER_S:
+                return True
+            last_stamp[key] = stamp
+            return False
 
         def on_sample(sample: zenoh.Sample) -> None:
             self.counters.add(counter_in)
@@ -277,6 +296,17 @@ class Node:
                 self.counters.add(counter_rej)
                 self._warn_rejected(spec.template, str(error))
                 return
+            if in_order:
+                key = str(sample.key_expr)
+                stamped: Any = message.header if isinstance(message, Frame) else message
+                stamp: int = stamped.header.stamp_ns
+                with self._order_lock:
+                    stale = out_of_order(key, stamp)
+                if stale:
+                    self.counters.add(counter_rej)
+                    self.counters.add(f"out_of_order.{spec.template}")
+                    self._warn_rejected(spec.template, f"stamp {stamp} is older than the last one accepted")
+                    return
             try:
                 callback(message)
             except Exception as error:

@@ -203,9 +203,9 @@ def build(node: Node, settings: LocalizationSettings) -> None:
     """Declare the localization service on ``node``."""
     table = settings.localization
     service = Localization(node, table)
-    node.subscribe(keys.IMU, lambda m: service.enqueue("imu", m))
-    node.subscribe(keys.WHEELS, lambda m: service.enqueue("wheels", m))
-    node.subscribe(keys.GPS, lambda m: service.enqueue("gps", m))
+    node.subscribe(keys.IMU, lambda m: service.enqueue("imu", m), in_order=True)
+    node.subscribe(keys.WHEELS, lambda m: service.enqueue("wheels", m), in_order=True)
+    node.subscribe(keys.GPS, lambda m: service.enqueue("gps", m), in_order=True)
     node.serve("set_origin", service.set_origin)
     node.serve("reset", service.reset)
     node.serve("select_filter", service.select_filter)

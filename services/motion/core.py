@@ -88,6 +88,74 @@ def distance_to_segment(p: Point, a: Point, b: Point) -> float:
     return math.hypot(p[0] - a[0] - t * dx, p[1] - a[1] - t * dy)
 
 
+def _short_of_the_end(points: list[Point], standoff_m: float) -> list[Point]:
+    """The route cut ``standoff_m`` (along its length) before its end; a route shorter than that shrinks to its
+    start, so it is done at once and the approach, not the route, covers the last metres."""
+    if len(points) < 2 or standoff_m <= 0.0:
+        return list(points)
+    left = standoff_m
+    for i in range(len(points) - 1, 0, -1):
+        (ax, ay), (bx, by) = points[i - 1], points[i]
+        length = math.hypot(bx - ax, by - ay)
+        if length > left:
+            k = (length - left) / length
+            return [*points[:i], (ax + (bx - ax) * k, ay + (by - ay) * k)]
+        left -= length
+    return [points[0], points[0]]
+
+
+@dataclass
+class SonarHealth:
+    """Finds rangers that cannot be right and reads each as its nearest good neighbours see (the smaller
+    reading of the good rangers within 25 degrees of its bearing; nothing when there is none): a phantom wall
+    would stop the mission, a blind gap in the front arc could let a thin obstacle through.
+
+    - A reading below the sensor's minimum range is no measurement (a stuck-short or shorted transducer).
+    - A forward-looking ranger (within 70 degrees of ahead) whose reading stays within 1 cm while the robot
+      drives ``stuck_travel_m`` forward is stuck: driving toward anything changes its distance.
+    A stuck ranger is trusted again as soon as its reading changes.
+    """
+
+    stuck_travel_m: float = 2.0
+    tolerance_m: float = 0.01
+    last: list[float] = field(default_factory=list)
+    travel: list[float] = field(default_factory=list)
+    stuck: set[int] = field(default_factory=set)
+    counts: dict[str, int] = field(default_factory=lambda: {"sonar_invalid": 0, "sonar_stuck": 0})
+
+    def filter(
+        self, ranges: list[float], angles: list[float], min_range: float, max_range: float, forward_m: float
+    ) -> list[float]:
+        """The ranges to use, given how far the robot drove forward since the last scan."""
+        if len(self.last) != len(ranges):
+            self.last, self.travel = list(ranges), [0.0] * len(ranges)
+        out: list[float | None] = []
+        for i, (r, beta) in enumerate(zip(ranges, angles, strict=True)):
+            if r < min_range:
+                self.counts["sonar_invalid"] += 1
+                out.append(None)
+                continue
+            if abs(r - self.last[i]) <= self.tolerance_m and r < max_range and abs(beta) < math.radians(70):
+                self.travel[i] += max(0.0, forward_m)
+            else:
+                self.travel[i] = 0.0
+                self.stuck.discard(i)
+            self.last[i] = r
+            if self.travel[i] >= self.stuck_travel_m:
+                if i not in self.stuck:
+                    self.counts["sonar_stuck"] += 1
+                    self.stuck.add(i)
+                out.append(None)
+            else:
+                out.append(r)
+        return [r if r is not None else self._fill(i, out, angles, max_range) for i, r in enumerate(out)]
+
+    @staticmethod
+    def _fill(i: int, good: list[float | None], angles: list[float], max_range: float) -> float:
+        near = [r for j, r in enumerate(good) if r is not None and j != i and abs(angles[j] - angles[i]) <= 0.44]
+        return min(near, default=max_range)
+
+
 class MotionCore:
     """The module's state: route, virtual robot, DVZ, approach, back-up, and the checks around them."""
 
@@ -97,6 +165,8 @@ class MotionCore:
         self.gains = Gains(t.k1, t.k2, t.k3)
         self.mode = Mode.IDLE
         self.route: list[Point] = []
+        self.waypoints: list[Point] = []
+        """The route as followed: its last point pulled back ``goal_standoff_m`` toward the one before."""
         self.follow_from: Pose | None = None
         """Where the robot was when following began: the first segment starts there."""
         self.route_id = 0
@@ -113,6 +183,8 @@ class MotionCore:
         self.clear_since: float | None = None
         self.reported: list[Point] = []
         self.sonar: tuple[list[float], list[float], float] | None = None
+        self.sonar_health = SonarHealth()
+        self.sonar_pose: Pose | None = None
         self.target: tuple[bool, float, float, float] = (False, 0.0, 0.0, -math.inf)
         self.bumper_run = 0
         self.contact = False
@@ -129,6 +201,7 @@ class MotionCore:
     def set_route(self, points: list[Point]) -> None:
         """A new route from the planner; while following, it replaces the current one at once."""
         self.route = list(points)
+        self.waypoints = _short_of_the_end(self.route, self.table.tracking.goal_standoff_m)
         self.route_id += 1
         if self.mode is Mode.FOLLOW and len(self.route) >= 2:
             self._start_route()
@@ -164,7 +237,7 @@ class MotionCore:
         self.following_id = self.route_id
         self.next_index = 1
         start = self.route[0] if self.follow_from is None else (self.follow_from[0], self.follow_from[1])
-        self._begin_segment(start, self.route[1])
+        self._begin_segment(start, self.waypoints[1])
 
     def _begin_segment(self, a: Point, b: Point) -> None:
         self.segment = (a, b)
@@ -176,8 +249,22 @@ class MotionCore:
 
     # ------------------------------------------------------------------ sensor inputs
 
-    def on_sonar(self, ranges: list[float], angles: list[float], max_range: float) -> None:
-        self.sonar = (ranges, angles, max_range)
+    def on_sonar(
+        self,
+        ranges: list[float],
+        angles: list[float],
+        max_range: float,
+        *,
+        min_range: float = 0.02,
+        pose: Pose | None = None,
+    ) -> None:
+        """A scan; implausible rangers are read as seeing nothing (``SonarHealth``)."""
+        forward = 0.0
+        if pose is not None and self.sonar_pose is not None:
+            dx, dy = pose[0] - self.sonar_pose[0], pose[1] - self.sonar_pose[1]
+            forward = dx * math.cos(pose[2]) + dy * math.sin(pose[2])
+        self.sonar_pose = pose
+        self.sonar = (self.sonar_health.filter(ranges, angles, min_range, max_range, forward), angles, max_range)
 
     def on_target(self, visible: bool, distance_m: float, bearing_rad: float, now_s: float) -> None:
         if visible:
@@ -302,12 +389,12 @@ class MotionCore:
             self.omega_r = 0.0
             if past_segment_end((pose[0], pose[1]), b, alpha):  # Eq. 11
                 events.segment_done = True
-                if self.next_index >= len(self.route) - 1:
+                if self.next_index >= len(self.waypoints) - 1:
                     events.route_done = True
                     self.mode = Mode.IDLE
                     return 0.0, 0.0
                 self.next_index += 1
-                self._begin_segment((pose[0], pose[1]), self.route[self.next_index])
+                self._begin_segment((pose[0], pose[1]), self.waypoints[self.next_index])
         error = tracking_error(pose, self.reference)  # Eq. 7
         self.lyapunov_trace.append(lyapunov(error, self.gains))
         del self.lyapunov_trace[:-2000]

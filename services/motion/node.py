@@ -46,6 +46,7 @@ class Motion:
         self.pose: Pose | None = None
         self.pose_at = -math.inf
         self.estop = False
+        self.sonar_stuck: list[int] = []
         self.last_step_ns: int | None = None
         self.out = node.publisher(keys.WHEEL_SPEEDS)
         self.reports: queue.Queue[tuple[float, float]] = queue.Queue(maxsize=100)
@@ -71,7 +72,16 @@ class Motion:
             self.node.counters.add("sonar_mismatched")
             return
         with self.lock:
-            self.core.on_sonar(list(message.ranges_m), list(message.angles_rad), message.max_range_m)
+            self.core.on_sonar(list(message.ranges_m), list(message.angles_rad), message.max_range_m,
+                               min_range=message.min_range_m, pose=self.pose)  # fmt: skip
+            health = self.core.sonar_health
+            stuck = sorted(health.stuck)
+        for name, value in health.counts.items():
+            self.node.counters.set(name, value)
+        if stuck != self.sonar_stuck:
+            if stuck:
+                log.warning("sonar rangers %s read as stuck: ignored until their readings change", stuck)
+            self.sonar_stuck = stuck
 
     def on_target(self, message: TargetTrack) -> None:
         now = self.now_s()
@@ -247,8 +257,8 @@ class Motion:
 def build(node: Node, settings: MotionSettings) -> None:
     """Declare the motion service on ``node``."""
     motion = Motion(node, settings.motion)
-    node.subscribe(keys.POSE, motion.on_pose)
-    node.subscribe(keys.SONAR, motion.on_sonar)
+    node.subscribe(keys.POSE, motion.on_pose, in_order=True)
+    node.subscribe(keys.SONAR, motion.on_sonar, in_order=True)
     node.subscribe(keys.TARGET, motion.on_target)
     node.subscribe(keys.BUMPER, motion.on_bumper)
     node.subscribe(keys.ROUTE, motion.on_route)

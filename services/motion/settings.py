@@ -15,6 +15,13 @@ class Tracking(Section):
     k3: float = Field(default=2.5, gt=0.0, description="K3 of Eq. 8, 1/s.")
     cruise_mps: float = Field(default=1.0, gt=0.0, le=3.0, description="The virtual robot's speed v_r.")
     max_lead_m: float = Field(default=1.5, gt=0.0, description="The virtual robot waits when this far ahead.")
+    goal_standoff_m: float = Field(
+        default=2.0,
+        ge=0.0,
+        le=10.0,
+        description="The route is followed to this short of its end (the cone): only the vision-guided approach "
+        "goes the last metres, so a robot that cannot see its cone never charges into it on GPS alone.",
+    )
 
 
 class Dvz(Section):

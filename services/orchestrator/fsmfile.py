@@ -188,7 +188,11 @@ _PARSER = Lark(GRAMMAR, parser="lalr", propagate_positions=True, maybe_placehold
 def _syntax_problem(error: UnexpectedInput, text: str) -> tuple[Loc, str]:
     line, column = error.line or 0, error.column or 0
     if isinstance(error, UnexpectedCharacters):
-        return Loc(line, column), f"unexpected character {text.splitlines()[line - 1][column - 1]!r}"
+        # the character at the error's offset (lark counts lines by "\n" only; splitlines() also splits at
+        # "\r" and others, so a file with a stray carriage return would point elsewhere)
+        position = getattr(error, "pos_in_stream", None)
+        char = text[position] if isinstance(position, int) and 0 <= position < len(text) else getattr(error, "char", "")
+        return Loc(line, column), f"unexpected character {char!r}"
     if isinstance(error, UnexpectedToken):
         token = error.token
         shown = "end of line" if token.type == "_NL" else f"{str(token)!r}"

@@ -85,7 +85,10 @@ class Camera:
         self.quality = jpeg_quality
         self.rng = rng
         self.background = self._background()
-        self.noise = [self._noise(noise_sigma) for _ in range(4)]
+        # a real sensor is never noiseless, and no two of its frames are the same bytes (vision takes repeated
+        # frames for a frozen camera): at least 1 grey level of noise, the patterns taken in turn
+        self.noise = [self._noise(max(1.0, noise_sigma)) for _ in range(4)]
+        self.frames = 0
         faces = [
             Face(a, b, 0.0, WALL_HEIGHT_M, WALL_RGB)
             for outline in world.walls
@@ -172,7 +175,8 @@ class Camera:
             else:
                 _, forward, left = item  # type: ignore[misc]
                 self._draw_cone(image, forward, left)
-        noise_up, noise_down = self.noise[int(self.rng.integers(len(self.noise)))]
+        noise_up, noise_down = self.noise[self.frames % len(self.noise)]
+        self.frames += 1
         cv2.add(image, noise_up, dst=image)
         cv2.subtract(image, noise_down, dst=image)
         blur_px = int(abs(yaw_rate_rps) * EXPOSURE_S * self.fx)

@@ -83,6 +83,7 @@ class Simulation:
         self.mounts = sonar_layout(robot.length_m, robot.width_m)
         self.referee = Referee(course.mission, settings.knock_speed_mps)
         self.buttons_until = {"start": -1.0, "stop": -1.0}
+        self.frozen_jpeg: bytes | None = None
         use_camera = settings.camera if camera is None else camera
         self.camera = (
             Camera(
@@ -219,10 +220,7 @@ class Simulation:
                 )
             )
         if self.camera is not None and self._due("camera"):
-            offset = self.settings.robot.length_m / 2
-            pose = (x + offset * math.cos(yaw), y + offset * math.sin(yaw), yaw)
-            frame = self.camera.render(pose, self.omega_rps)
-            out.append(Output(keys.CAMERA, self.camera.header(t_ns), self.camera.encode(frame)))
+            out.append(Output(keys.CAMERA, self.camera.header(t_ns), self._frame(t_s, x, y, yaw)))
         if self._due("truth"):
             out.append(Output(keys.GROUND_TRUTH, self.ground_truth()))
         if self._due("referee"):
@@ -231,6 +229,18 @@ class Simulation:
             speed = self.settings.speed if self.settings.speed > 0 else 1000.0
             out.append(Output(keys.SIM_CLOCK, Clock(header=Header(stamp_ns=t_ns), sim_time_ns=t_ns, speed=speed)))
         return out
+
+    def _frame(self, t_s: float, x: float, y: float, yaw: float) -> bytes:
+        """The camera's JPEG now; while a scripted freeze lasts, the frame it had when the freeze began."""
+        frozen = any(f.start_s <= t_s < f.start_s + f.duration_s for f in self.course.faults.camera_frozen)
+        if frozen and self.frozen_jpeg is not None:
+            return self.frozen_jpeg
+        assert self.camera is not None
+        offset = self.settings.robot.length_m / 2
+        pose = (x + offset * math.cos(yaw), y + offset * math.sin(yaw), yaw)
+        jpeg = self.camera.encode(self.camera.render(pose, self.omega_rps))
+        self.frozen_jpeg = jpeg if frozen else None
+        return jpeg
 
     def _sonar(self, t_ns: int, x: float, y: float, yaw: float) -> Any:
         robot = self.settings.robot
@@ -244,6 +254,10 @@ class Simulation:
             if distance < robot.sonar_max_range_m:
                 distance += float(self.sonar_rng.normal(0.0, self.course.noise.sonar_sigma_m))
             ranges.append(min(robot.sonar_max_range_m, max(0.02, distance)))
+        t_s = t_ns / NS_PER_S
+        for stuck in self.course.faults.sonar_stuck:
+            if stuck.index < len(ranges) and stuck.start_s <= t_s < stuck.start_s + stuck.duration_s:
+                ranges[stuck.index] = min(robot.sonar_max_range_m, stuck.value_m)
         return sonar_scan(
             ranges,
             self.mounts,

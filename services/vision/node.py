@@ -10,6 +10,7 @@ out on ``state/target`` for every processed frame.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
 import threading
@@ -32,6 +33,8 @@ from services.vision.tracker import Tracker
 
 NAME = "vision"
 log = logging.getLogger(__name__)
+FROZEN_FRAMES = 2
+"""This many repeats of the very same JPEG and the camera is taken as frozen."""
 
 
 class Vision:
@@ -55,6 +58,8 @@ class Vision:
         self.out = node.publisher(keys.TARGET)
         self.visible = node.raises("target_visible")
         self.lost = node.raises("target_lost")
+        self.last_digest = b""
+        self.same_frames = 0
         self.contact = node.raises("contact_confirmed")
         self.abandoned_seen = 0
 
@@ -96,9 +101,31 @@ class Vision:
                 continue
             self.process(frame)
 
+    def _frozen(self, frame: Frame) -> bool:
+        """Whether the camera keeps sending the same picture. A live sensor's noise makes every JPEG differ;
+        the same bytes ``frozen_frames`` times in a row is a hung driver or camera, and its cone is stale."""
+        digest = hashlib.blake2b(frame.jpeg, digest_size=16).digest()
+        self.same_frames = self.same_frames + 1 if digest == self.last_digest else 0
+        self.last_digest = digest
+        return self.same_frames >= FROZEN_FRAMES
+
     def process(self, frame: Frame) -> None:
         header = frame.header
         assert isinstance(header, CameraFrameHeader)
+        if self._frozen(frame):
+            self.node.counters.add("frames_frozen")
+            if self.visible.active or not self.lost.active:
+                log.warning("the camera sends the same frame again and again: the target is lost until it recovers")
+            self.visible.update(False)
+            self.lost.update(True, detail="the camera is frozen (the same frame again and again)")
+            self.out.put(
+                TargetTrack(
+                    header=self.node.header(frame_id="camera", stamp_ns=header.header.stamp_ns),
+                    visible=False,
+                    cone_id=self.cone,
+                )
+            )
+            return
         decoded = cv2.imdecode(np.frombuffer(frame.jpeg, np.uint8), cv2.IMREAD_COLOR)
         if decoded is None:
             self.node.counters.add("frames_undecodable")
@@ -169,8 +196,8 @@ class Vision:
 def build(node: Node, settings: VisionSettings) -> None:
     """Declare the vision service on ``node``."""
     vision = Vision(node, settings.vision)
-    node.subscribe(keys.CAMERA, vision.on_frame)
-    node.subscribe(keys.WHEELS, vision.on_wheels)
+    node.subscribe(keys.CAMERA, vision.on_frame, in_order=True)
+    node.subscribe(keys.WHEELS, vision.on_wheels, in_order=True)
     node.subscribe(keys.BUMPER, vision.on_bumper)
     node.serve("search", vision.search)
     node.serve("stop", vision.stop)

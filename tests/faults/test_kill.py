@@ -35,8 +35,8 @@ CASES = (
     if FULL
     else [("motion", "SIGKILL"), ("localization", "SIGSTOP")]
 )
-COMMAND_PERIOD_S = 0.02
-"""Motion publishes setpoints at 50 Hz: the stream has stopped when the next one was due."""
+COMMAND_PERIOD_S = 0.05
+"""Motion publishes setpoints at 20 Hz: the stream has stopped when the next one was due."""
 WATCHDOG_S = 4.0
 """The launcher's health watchdog of the functional services in deploy/sim.toml."""
 

@@ -45,7 +45,8 @@ def test_the_service_drives_the_simulated_robot_along_a_route(hub: Hub) -> None:
 
         wait_for(done, timeout_s=90, what="route_done")
         end = truth[-1].position_m
-        assert math.dist((end.x, end.y), ROUTE[-1]) < 1.5
+        # the route is followed to goal_standoff_m (2 m) short of its end: the cone is for the approach
+        assert 1.0 < math.dist((end.x, end.y), ROUTE[-1]) < 2.8
         assert truth[-1].collisions == 0
         # the e-stop: motion commands zeros at once and refuses to move until released
         hub.session.put(keys.ESTOP.key(robot=hub.robot),

@@ -358,3 +358,11 @@ def test_a_pulse_that_arrives_while_entry_actions_run_fires_once() -> None:
     fsm.condition("planner", "route_ready", active=False, values={}, now_s=0.21)
     assert fsm.state == "planning"
     assert kinds(fsm.action_result(plan, ok=True, message="", now_s=0.3))[:1] == ["-> driving"]
+
+
+def test_a_stray_carriage_return_is_reported_not_crashed_on() -> None:
+    """Found by tests/faults/test_fuzz.py: lark counts lines by newlines only."""
+    from services.orchestrator.fsmfile import FsmFileError, parse  # noqa: PLC0415
+
+    with pytest.raises(FsmFileError, match=r"unexpected character"):
+        parse("\r @Actions\n+ stop: motion.stop\n", "cr.fsm")

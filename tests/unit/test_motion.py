@@ -136,3 +136,40 @@ def test_system_identification_recovers_h_and_a() -> None:
     assert found.plant.h == pytest.approx(9.0, rel=0.02) and found.plant.a == pytest.approx(3.0, rel=0.02)
     with pytest.raises(ValueError, match="uniformly sampled"):
         fit(np.array([0.0, 0.1, 0.3, 0.35, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0]), np.ones(11), np.ones(11))
+
+
+def test_a_ranger_below_its_minimum_reads_as_its_nearest_good_neighbours() -> None:
+    from services.motion.core import SonarHealth  # noqa: PLC0415
+
+    angles = [math.radians(a) for a in (-60, -40, -20, 0, 20, 40, 60, 90, 90, -90, -90)]
+    health = SonarHealth()
+    ranges = [6.0, 6.0, 2.5, 0.0, 3.0, 6.0, 6.0, 1.0, 1.0, 6.0, 6.0]
+    out = health.filter(ranges, angles, 0.02, 6.0, forward_m=0.1)
+    assert out[3] == 2.5 and out[2] == 2.5 and out[4] == 3.0  # the blind centre takes the nearer neighbour
+    assert health.counts["sonar_invalid"] == 1
+
+
+def test_a_front_ranger_that_does_not_change_while_driving_is_stuck_until_it_changes() -> None:
+    from services.motion.core import SonarHealth  # noqa: PLC0415
+
+    angles = [math.radians(a) for a in (-20, 0, 20, 90)]
+    health = SonarHealth()
+    for _ in range(25):  # 2.5 m forward; the centre reads 1.20 m all along, the side a wall at 0.8 m
+        out = health.filter([6.0, 1.2, 6.0, 0.8], angles, 0.02, 6.0, forward_m=0.1)
+    assert health.stuck == {1} and out[1] == 6.0 and out[3] == 0.8  # the side along a wall is not stuck
+    out = health.filter([6.0, 1.5, 6.0, 0.8], angles, 0.02, 6.0, forward_m=0.1)
+    assert health.stuck == set() and out[1] == 1.5
+    standing = SonarHealth()
+    for _ in range(100):  # standing still in front of a wall is not a fault
+        standing.filter([6.0, 1.2, 6.0, 0.8], angles, 0.02, 6.0, forward_m=0.0)
+    assert standing.stuck == set()
+
+
+def test_the_route_is_followed_to_its_standoff_short_of_the_cone() -> None:
+    from services.motion.core import _short_of_the_end  # noqa: PLC0415
+
+    assert _short_of_the_end([(0.0, 0.0), (10.0, 0.0)], 2.0) == [(0.0, 0.0), (8.0, 0.0)]
+    # the cut walks back over short last segments
+    assert _short_of_the_end([(0.0, 0.0), (10.0, 0.0), (10.0, 1.0)], 2.0) == [(0.0, 0.0), (9.0, 0.0)]
+    # a route shorter than the standoff is done where it starts: no blind charge from close by
+    assert _short_of_the_end([(0.0, 0.0), (1.5, 0.0)], 2.0) == [(0.0, 0.0), (0.0, 0.0)]

@@ -1,0 +1,112 @@
+"""Sensors lying mid-run, in the simulator with every real process: GPS dropout and jumps, stuck sonar, frozen camera.
+
+Each scenario is the open field (one bonus cone, then the destination) with scripted faults written into a
+copy of its course file (``[[noise.gps_outages]]``, ``[[noise.gps_jumps]]``, ``[[faults.sonar_stuck]]``,
+``[[faults.camera_frozen]]``, a hidden obstacle on the way); ``magellan sim --json`` runs it and its
+recording is read back.
+
+Reduced form (CI): the 30 s dropout, the 20 m jumps, the sonar stuck at 0 m, the frozen camera. Full form
+adds the sonar stuck at the maximum range: ``make faults``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+from mcap.reader import make_reader
+
+from schemas import keys
+from services.simulator.settings import COURSES
+
+ROOT = Path(__file__).resolve().parents[2]
+MAGELLAN = Path(sys.executable).with_name("magellan")
+FULL = os.environ.get("MAGELLAN_FAULTS") == "full"
+OBSTACLE = """
+[[obstacles]]  # a hidden bin on the way to the bonus cone, not on the map: only the sonar can find it
+kind = "circle"
+name = "bin"
+centre = { x_m = 9.0, y_m = 15.0 }
+radius_m = 0.35
+height_m = 1.0
+"""
+SCENARIOS: dict[str, str] = {
+    "gps_dropout_30s": "[[noise.gps_outages]]\nstart_s = 15.0\nduration_s = 30.0\n",
+    "gps_jumps_20m": (
+        "[[noise.gps_jumps]]\nstart_s = 14.0\nduration_s = 4.0\noffset = { x_m = 20.0, y_m = 0.0 }\n"
+        "[[noise.gps_jumps]]\nstart_s = 45.0\nduration_s = 4.0\noffset = { x_m = -14.1, y_m = 14.1 }\n"
+    ),
+    "sonar_stuck_at_0m": OBSTACLE + "[[faults.sonar_stuck]]\nindex = 3\nvalue_m = 0.0\nstart_s = 0.0\n",
+    "sonar_stuck_at_max": OBSTACLE + "[[faults.sonar_stuck]]\nindex = 3\nvalue_m = 6.0\nstart_s = 0.0\n",
+    "camera_frozen": "[[faults.camera_frozen]]\nstart_s = 20.0\nduration_s = 25.0\n",
+}
+REDUCED = ("gps_dropout_30s", "gps_jumps_20m", "sonar_stuck_at_0m", "camera_frozen")
+
+
+def course_with(tmp_path: Path, name: str, extra: str) -> Path:
+    text = (COURSES / "open_field.toml").read_text()
+    text = text.replace('map = "maps/open_field.toml"', f'map = "{COURSES / "maps" / "open_field.toml"}"')
+    text = text.replace('name = "open_field"', f'name = "{name}"', 1)
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text + "\n" + extra)
+    return path
+
+
+def simulate(course: Path, run_dir: Path) -> dict[str, Any]:
+    done = subprocess.run(
+        [str(MAGELLAN), "sim", "--course", str(course), "--json", "--seed", "3", "--timeout", "300",
+         "--run-dir", str(run_dir)],
+        cwd=ROOT, capture_output=True, text=True, timeout=360,
+    )  # fmt: skip
+    assert done.stdout.strip(), done.stderr[-3000:]
+    result: dict[str, Any] = json.loads(done.stdout.strip().splitlines()[-1])
+    return result
+
+
+def read(recording: str, *topics: str) -> list[tuple[str, dict[str, Any]]]:
+    out = []
+    with open(recording, "rb") as stream:
+        for _schema, channel, message in make_reader(stream).iter_messages(topics=list(topics)):
+            out.append((channel.topic, json.loads(message.data)))
+    return out
+
+
+@pytest.mark.timeout(420)
+@pytest.mark.parametrize("scenario", list(SCENARIOS) if FULL else list(REDUCED))
+def test_the_robot_copes_with_a_lying_sensor(scenario: str, tmp_path: Path) -> None:
+    result = simulate(course_with(tmp_path, scenario, SCENARIOS[scenario]), tmp_path / "run")
+    summary = {k: result[k] for k in ("destination_touched", "final_state", "elapsed_s", "collisions", "reason")}
+    truth = read(result["recording"], keys.GROUND_TRUTH.key())
+    if scenario == "camera_frozen":
+        conditions = read(result["recording"], keys.CONDITION.key(robot="bruce", service="vision", name="target_lost"))
+        lost_during = [c for _t, c in conditions if c["active"] and 20e9 <= c["header"]["stamp_ns"] <= 45e9]
+        touched_during = [
+            t for _k, t in truth if 20.5e9 <= t["header"]["stamp_ns"] <= 45e9 and t["cones_touched"] != []
+        ]
+        first_touch = next((t["header"]["stamp_ns"] / 1e9 for _k, t in truth if t["cones_touched"]), None)
+        summary |= {"target_lost_raised": bool(lost_during), "first_touch_s": first_touch}
+        print(scenario, summary)
+        assert lost_during, "vision said nothing while its camera was frozen"
+        # no blind charge: no cone was touched before the camera came back (the bonus is normally touched at ~32 s)
+        assert first_touch is None or first_touch > 45.0, touched_during[:1]
+        # and once the camera is back, vision finds the cone again and the robot touches it
+        assert first_touch is not None, "no cone touched after the camera came back"
+        assert result["collisions"] == 0, summary
+        return
+    print(scenario, summary)
+    assert result["destination_touched"] and result["final_state"] == "finish", summary
+    assert result["collisions"] == 0, summary
+    if scenario.startswith("sonar"):
+        speeds = [abs(t["velocity_body_mps"]["x"]) for _k, t in truth]
+        moving = sum(s > 0.2 for s in speeds) / max(1, len(speeds))
+        assert moving > 0.4, f"the robot stood still {1 - moving:.0%} of the run"
+        health = read(result["recording"], keys.HEALTH.key(robot="bruce", service="motion"))
+        counters = health[-1][1]["counters"]
+        print("motion counters:", {k: v for k, v in counters.items() if k.startswith("sonar")})
+        if scenario == "sonar_stuck_at_0m":
+            assert counters.get("sonar_invalid", 0) > 100  # every scan of ranger 3 refused as no measurement
