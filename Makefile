@@ -1,5 +1,5 @@
 # The two quick-start commands, and the rest. Every target bootstraps .venv first.
-.PHONY: sim test bench lint schemas keys clean
+.PHONY: sim test faults bench lint schemas keys clean
 
 VENV := .venv/bin
 
@@ -8,6 +8,10 @@ sim: .venv/.magellan-lock
 
 test: .venv/.magellan-lock
 	$(VENV)/python -m pytest $(ARGS)
+
+# the fault, fuzz and load tests in their full form (every service, both signals, 10x the examples, atheris)
+faults: .venv/.magellan-lock
+	MAGELLAN_FAULTS=full $(VENV)/python -m pytest tests/faults -s $(ARGS)
 
 bench: .venv/.magellan-lock
 	$(VENV)/python tests/bench/bench_runtime.py $(ARGS)

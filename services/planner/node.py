@@ -230,7 +230,7 @@ def build(node: Node, settings: PlannerSettings) -> None:
     def on_pose(message: PoseWithCovariance) -> None:
         planner.pose = message
 
-    node.subscribe(keys.POSE, on_pose)
+    node.subscribe(keys.POSE, on_pose, in_order=True)
     node.serve("set_map", planner.set_map)
     node.serve("plan_route", planner.plan_route)
     node.serve("replan", planner.replan)

@@ -25,7 +25,7 @@ import zenoh
 from schemas import keys
 from schemas.keys import Encoding, find_spec
 from schemas.messages import CameraFrameHeader, Health, WheelSpeedCommand
-from services.common.codec import decode
+from services.common.codec import DecodeError, decode
 from services.simulator.settings import COURSES
 from tests.contract.examples import EXAMPLES
 from tests.integration.harness import Hub, wait_for
@@ -34,6 +34,8 @@ COURSE = str(COURSES / "open_field.toml")
 PER_CLASS = 150
 MAX_WHEEL_RPS = 30.0
 SERVICES = ("simulator", "localization", "planner", "motion", "vision", "orchestrator", "gateway")
+MOTION_STAMPS_AFTER_NS = 1_750_000_000_000_000_000
+"""Motion stamps with the wall clock (2026); the fuzzer's examples carry a 2023 stamp."""
 IN_ORDER = {keys.IMU, keys.WHEELS, keys.GPS, keys.POSE, keys.SONAR, keys.CAMERA}
 """Sensor streams whose subscribers refuse stamps going backwards."""
 
@@ -125,10 +127,17 @@ def test_every_subscriber_of_every_service_survives_bad_input(hub: Hub) -> None:
     lock = threading.Lock()
 
     def on_command(sample: zenoh.Sample) -> None:
-        with lock:
-            commands.append(decode(sample.payload.to_bytes(), WheelSpeedCommand))
+        try:  # the fuzzer's own puts on this key (the gateway and simulator subscribe it) are not motion's
+            command = decode(sample.payload.to_bytes(), WheelSpeedCommand)
+        except DecodeError:
+            return
+        if command.header.stamp_ns > MOTION_STAMPS_AFTER_NS:
+            with lock:
+                commands.append(command)
 
     watcher = hub.session.declare_subscriber(keys.WHEEL_SPEEDS.key(), on_command)
+    # the simulator's own sensor stream would interleave with the test's stamps on the same keys
+    hub.client.call("simulator", "pause", timeout_s=5)
     sent: Counter[str] = Counter()
     expected_refusals: Counter[tuple[str, str]] = Counter()
     block = zenoh.CongestionControl.BLOCK
@@ -152,6 +161,7 @@ def test_every_subscriber_of_every_service_survives_bad_input(hub: Hub) -> None:
             for _ in range(PER_CLASS):
                 hub.session.put(key, os.urandom(2000), attachment=header, congestion_control=block)
     time.sleep(3.0)  # let every service drain its queue and publish health
+    hub.client.call("simulator", "resume", timeout_s=5)
     print(f"fed {len(keys_fed)} subscribed keys: " + ", ".join(f"{n} {k}" for k, n in sent.items()))
 
     # every process runs and still answers its registry
