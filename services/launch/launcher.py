@@ -141,16 +141,15 @@ class Launcher:
         now = time.monotonic()
         for name, running in list(self.running.items()):
             limit = running.spec.watchdog_s
-            if limit is None or running.process.poll() is not None or self.stopping or name not in self.health_seen:
-                continue  # (a service is watched from its first health message on)
-            last = self.health_seen[name]
+            last = self.health_seen.get(name, 0.0)
+            if limit is None or running.process.poll() is not None or self.stopping or last < running.started_at:
+                continue  # a process is watched from its own first health message on (not its predecessor's)
             if now - last > limit:
                 if self.echo:
                     self.echo(name, self.colours[name], f"no health for {now - last:.1f} s: killing it (watchdog)")
                 self.watchdog_kills.append((name, now))
                 running.process.kill()
                 running.process.wait(timeout=5)
-                self.health_seen.pop(name, None)
 
     def alive(self) -> set[str]:
         return self.client.alive(timeout_s=0.5)

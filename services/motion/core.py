@@ -296,7 +296,7 @@ class MotionCore:
             if self.mode is Mode.FOLLOW:
                 v, omega = self._follow(now_s, pose, dt, events)
             elif self.mode is Mode.APPROACH:
-                v, omega = self._approach(now_s)
+                v, omega = self._approach(now_s, pose)
             elif self.mode is Mode.BACK_UP:
                 v, omega = self._back_up(now_s, pose, events)
         self._stall_check(now_s, pose, v)
@@ -338,8 +338,14 @@ class MotionCore:
 
     def _follow(self, now_s: float, pose: Pose, dt: float, events: Events) -> tuple[float, float]:
         assert self.segment is not None
-        f, sigma = self._dvz(now_s, pose, events)
         a, b = self.segment
+        if self.next_index >= len(self.waypoints) - 1 and math.dist(self.waypoints[-2], self.waypoints[-1]) < 0.05:
+            # a route that shrank to nothing (its end was within the standoff): done where the robot stands,
+            # without turning toward the east a zero-length segment would point to
+            events.segment_done = events.route_done = True
+            self.mode = Mode.IDLE
+            return 0.0, 0.0
+        f, sigma = self._dvz(now_s, pose, events)
         alpha = math.atan2(b[1] - a[1], b[0] - a[0])
         if f > 0.0:
             if not self.avoiding:  # the virtual robot leaves the segment from where the robot is
@@ -401,11 +407,17 @@ class MotionCore:
         v, omega = tracking_law(error, self.v_r, self.omega_r, self.gains)  # Eq. 8
         return max(-0.3, min(1.5 * self.cruise, v)), omega
 
-    def _approach(self, now_s: float) -> tuple[float, float]:
+    def _approach(self, now_s: float, pose: Pose) -> tuple[float, float]:
         visible, distance, bearing, seen_at = self.target
         a = self.table.approach
         if not visible or now_s - seen_at > a.lost_after_s:
-            return 0.0, 0.0
+            # no track: never forward (no blind charge), but turn in place toward where the map puts the cone
+            # (the route's end), so a cone the camera lost sight of comes back into view
+            if not self.route:
+                return 0.0, 0.0
+            goal = self.route[-1]
+            towards = wrap(math.atan2(goal[1] - pose[1], goal[0] - pose[0]) - pose[2])
+            return 0.0, (max(-0.6, min(0.6, a.k_psi * towards)) if abs(towards) > 0.2 else 0.0)
         v, omega = approach_law(distance, bearing, a.k_d, a.k_psi)  # Eq. 13
         v = max(a.min_mps, min(a.max_mps, v))
         if abs(bearing) > 0.5:  # turn toward the cone first
