@@ -58,9 +58,9 @@ def course_with(tmp_path: Path, name: str, extra: str) -> Path:
     return path
 
 
-def simulate(course: Path, run_dir: Path) -> dict[str, Any]:
+def simulate(course: Path, run_dir: Path, timeout_s: float = 300.0) -> dict[str, Any]:
     done = subprocess.run(
-        [str(MAGELLAN), "sim", "--course", str(course), "--json", "--seed", "3", "--timeout", "300",
+        [str(MAGELLAN), "sim", "--course", str(course), "--json", "--seed", "3", "--timeout", f"{timeout_s:g}",
          "--run-dir", str(run_dir)],
         cwd=ROOT, capture_output=True, text=True, timeout=360,
     )  # fmt: skip
@@ -87,7 +87,9 @@ def read(recording: str, *topics: str) -> list[tuple[str, dict[str, Any]]]:
 @pytest.mark.timeout(420)
 @pytest.mark.parametrize("scenario", list(SCENARIOS) if FULL else list(REDUCED))
 def test_the_robot_copes_with_a_lying_sensor(scenario: str, tmp_path: Path) -> None:
-    result = simulate(course_with(tmp_path, scenario, SCENARIOS[scenario]), tmp_path / "run")
+    # the frozen camera is judged on its first 46 simulated seconds: 60 s of wall time is plenty at 6x
+    timeout = 60.0 if scenario == "camera_frozen" else 300.0
+    result = simulate(course_with(tmp_path, scenario, SCENARIOS[scenario]), tmp_path / "run", timeout)
     summary = {k: result[k] for k in ("destination_touched", "final_state", "elapsed_s", "collisions", "reason")}
     truth = read(result["recording"], keys.GROUND_TRUTH.key())
     if scenario == "camera_frozen":
