@@ -419,13 +419,7 @@ def build(node: Node, settings: EmulatorSettings) -> None:
 
     def status(_params: BaseModel) -> dict[str, JsonValue]:
         with hardware.lock:
-            report = hardware.sim.referee.report(stamp_ns=hardware.sim.t_ns, t_s=hardware.sim.t_s)
-        return {
-            "sim_time_s": hardware.sim.t_s,
-            "paused": False,
-            "course": hardware.course.name,
-            "referee": report.model_dump(mode="json", exclude={"header"}),
-        }
+            return hardware.sim.status(paused=False)
 
     node.serve("press", press)
     node.serve("status", status)

@@ -266,6 +266,16 @@ class Simulation:
             beam_width_rad=robot.sonar_beam_width_rad,
         )
 
+    def status(self, *, paused: bool) -> dict[str, Any]:
+        """The reply of the simulator's ``status`` action: simulated time, course, the referee's report."""
+        report = self.referee.report(stamp_ns=self.t_ns, t_s=self.t_s)
+        return {
+            "sim_time_s": self.t_s,
+            "paused": paused,
+            "course": self.course.name,
+            "referee": report.model_dump(mode="json", exclude={"header"}),
+        }
+
     def ground_truth(self) -> GroundTruth:
         """The true state now (simulation-only key)."""
         x, y, yaw = self.world.pose()

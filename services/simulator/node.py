@@ -123,13 +123,7 @@ def build(node: Node, settings: SimulatorSettings) -> None:
         return {"sim_time_s": sim.t_s}
 
     def status(_params: BaseModel) -> dict[str, JsonValue]:
-        report = sim.referee.report(stamp_ns=sim.t_ns, t_s=sim.t_s)
-        return {
-            "sim_time_s": sim.t_s,
-            "paused": runner.paused.is_set(),
-            "course": course.name,
-            "referee": report.model_dump(mode="json", exclude={"header"}),
-        }
+        return sim.status(paused=runner.paused.is_set())
 
     node.serve("press", press)
     node.serve("pause", pause)

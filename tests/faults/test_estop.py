@@ -13,6 +13,7 @@ import threading
 import time
 
 import pytest
+import zenoh
 
 from schemas import keys
 from schemas.base import Header
@@ -33,7 +34,7 @@ def test_estop_while_moving_holds_the_wheels_within_100_ms_every_time(hub: Hub) 
     latest: dict[str, tuple[float, GroundTruth]] = {}
     changed = threading.Condition()
 
-    def on_truth(sample) -> None:  # type: ignore[no-untyped-def]
+    def on_truth(sample: zenoh.Sample) -> None:
         truth = decode(sample.payload.to_bytes(), GroundTruth)
         with changed:
             latest["truth"] = (time.monotonic(), truth)

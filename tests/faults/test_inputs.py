@@ -43,7 +43,8 @@ IN_ORDER = {keys.IMU, keys.WHEELS, keys.GPS, keys.POSE, keys.SONAR, keys.CAMERA}
 def example_json(spec: keys.KeySpec) -> dict[str, Any]:
     assert spec.model is not None
     model = CameraFrameHeader if spec.encoding is Encoding.JPEG else spec.model
-    return json.loads(EXAMPLES[model].model_dump_json())
+    value: dict[str, Any] = json.loads(EXAMPLES[model].model_dump_json())
+    return value
 
 
 def in_degrees(value: Any, name: str = "") -> Any:

@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -24,7 +23,7 @@ import zenoh
 
 from schemas import keys
 from services.launch.launcher import free_port
-from tests.integration.harness import ROOT, wait_for
+from tests.integration.harness import ROOT, wait_for, wait_listening
 
 ZENOH = ROOT / "deploy" / "zenoh"
 MAGELLAN = Path(sys.executable).with_name("magellan")
@@ -73,15 +72,8 @@ def secure(tmp_path: Path) -> Iterator[Secure]:
         router = subprocess.Popen([str(MAGELLAN), "router", "--config", str(secure.profile("robot-router-secure"))],
                                   stdout=out, stderr=subprocess.STDOUT)  # fmt: skip
 
-    def listening() -> bool:
-        try:
-            socket.create_connection(("127.0.0.1", tcp_port), timeout=0.2).close()
-        except OSError:
-            return router.poll() is not None
-        return True
-
     try:
-        wait_for(listening, timeout_s=30, what="the secure router")
+        wait_listening(tcp_port, what="the secure router")
         assert router.poll() is None, log.read_text()
         yield secure
     finally:

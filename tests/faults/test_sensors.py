@@ -71,7 +71,7 @@ def simulate(course: Path, run_dir: Path, timeout_s: float = 300.0) -> dict[str,
 
 def facing_bonus(truth: dict[str, Any]) -> bool:
     """Whether the bonus cone of the open field (ENU 15, 25) is within the camera's field of view."""
-    x, y, yaw = truth["position_m"]["x"], truth["position_m"]["y"], truth["yaw_rad"]
+    x, y, yaw = float(truth["position_m"]["x"]), float(truth["position_m"]["y"]), float(truth["yaw_rad"])
     bearing = (math.atan2(25.0 - y, 15.0 - x) - yaw + math.pi) % (2 * math.pi) - math.pi
     return abs(bearing) < math.radians(25)
 

@@ -10,6 +10,7 @@ import contextlib
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -21,7 +22,11 @@ from typing import Any
 
 import zenoh
 
+from schemas import keys
+from schemas.base import Header
+from schemas.messages import WheelSpeedCommand
 from services.common.client import ServiceClient
+from services.common.codec import encode
 from services.common.session import open_session
 from services.common.settings import ZenohSettings
 from services.launch.launcher import free_port
@@ -135,3 +140,46 @@ def last_json(samples: list[tuple[str, bytes]]) -> dict[str, Any] | None:
         return None
     value: dict[str, Any] = json.loads(samples[-1][1])
     return value
+
+
+class Driver:
+    """Sends wheel-speed setpoints at 50 Hz (wall) from a thread, like the motion service."""
+
+    def __init__(self, hub: Hub) -> None:
+        self.hub, self.left, self.right = hub, 0.0, 0.0
+        self.sending = threading.Event()
+        self.done = threading.Event()
+        self.thread = threading.Thread(target=self._loop, daemon=True)
+        self.thread.start()
+
+    def _loop(self) -> None:
+        key = keys.WHEEL_SPEEDS.key(robot=self.hub.robot)
+        while not self.done.is_set():
+            if self.sending.is_set():
+                command = WheelSpeedCommand(header=Header(stamp_ns=0), left_rps=self.left, right_rps=self.right)
+                self.hub.session.put(key, encode(command))
+            time.sleep(0.02)
+
+    def drive(self, left: float, right: float) -> None:
+        self.left, self.right = left, right
+        self.sending.set()
+
+    def silence(self) -> None:
+        self.sending.clear()
+
+    def close(self) -> None:
+        self.done.set()
+        self.thread.join(timeout=2)
+
+
+def wait_listening(port: int, *, timeout_s: float = 30.0, what: str = "the router to listen") -> None:
+    """Wait until something accepts TCP connections on loopback ``port``."""
+
+    def listening() -> bool:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+        except OSError:
+            return False
+        return True
+
+    wait_for(listening, timeout_s=timeout_s, what=what)

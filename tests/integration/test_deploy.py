@@ -18,7 +18,7 @@ import yaml
 from services.launch.deploy import compose_text, systemd_units
 from services.launch.launcher import free_port
 from services.launch.profile import PROFILES, load_profile
-from tests.integration.harness import ROOT, Hub, wait_for
+from tests.integration.harness import ROOT, Hub, wait_for, wait_listening
 
 MAGELLAN = Path(sys.executable).with_name("magellan")
 EXPOSURE_LIMIT = 2.0
@@ -163,16 +163,8 @@ def test_services_and_a_laptop_meet_through_the_robots_router(tmp_path: Path) ->
     router = subprocess.Popen([str(MAGELLAN), "router", "--config", str(ZENOH / "robot-router.json5"), "--listen",
                                endpoint], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
     probe = None
-
-    def listening() -> bool:
-        try:
-            socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
-        except OSError:
-            return False
-        return True
-
     try:
-        wait_for(listening, timeout_s=30, what="the router to listen")
+        wait_listening(port)
         # a service with the robot's client profile (its endpoint moved to this test's port)
         probe = subprocess.Popen([sys.executable, "-m", "tests.integration.probe_service", "--config",
                                   str(ZENOH / "robot-service.json5"), "--connect", endpoint], cwd=ROOT,

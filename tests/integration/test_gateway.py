@@ -25,7 +25,7 @@ import pytest
 
 from schemas import keys
 from schemas.base import Header
-from schemas.messages import Bumper, Buttons, EStop, FsmState, GpsFix, Imu, SonarScan, WheelOdometry, WheelSpeedCommand
+from schemas.messages import Bumper, Buttons, EStop, FsmState, GpsFix, Imu, SonarScan, WheelOdometry
 from services.common.codec import decode, encode
 from services.gateway.emulator import BoardEmulator, CameraServer, PtyDevice, nmea_sentences
 from services.gateway.protocol import (
@@ -36,7 +36,7 @@ from services.gateway.protocol import (
     Role,
     Sonar,
 )
-from tests.integration.harness import Hub, wait_for
+from tests.integration.harness import Driver, Hub, wait_for
 
 TICKS_PER_REV = 2048
 
@@ -137,28 +137,6 @@ def health(samples) -> dict[str, int]:
     return {}
 
 
-class Driver:
-    def __init__(self, hub: Hub) -> None:
-        self.hub = hub
-        self.setpoint: tuple[float, float] | None = None
-        self.done = threading.Event()
-        self.thread = threading.Thread(target=self._loop, daemon=True)
-        self.thread.start()
-
-    def _loop(self) -> None:
-        key = keys.WHEEL_SPEEDS.key(robot=self.hub.robot)
-        while not self.done.is_set():
-            if self.setpoint is not None:
-                left, right = self.setpoint
-                self.hub.session.put(key, encode(WheelSpeedCommand(header=Header(stamp_ns=0), left_rps=left,
-                                                                   right_rps=right)))  # fmt: skip
-            time.sleep(0.02)
-
-    def close(self) -> None:
-        self.done.set()
-        self.thread.join(timeout=2)
-
-
 @pytest.mark.timeout(90)
 def test_the_gateway_publishes_every_sensor_and_closes_the_speed_loop_over_serial(hub: Hub, bench: Bench) -> None:
     models = {keys.IMU: Imu, keys.WHEELS: WheelOdometry, keys.SONAR: SonarScan, keys.BUMPER: Bumper,
@@ -190,11 +168,11 @@ def test_the_gateway_publishes_every_sensor_and_closes_the_speed_loop_over_seria
     # setpoints close the loop through the MRAC and the motor board; silence stops the wheels
     driver = Driver(hub)
     try:
-        driver.setpoint = (6.0, -3.0)
+        driver.drive(6.0, -3.0)
         wait_for(lambda: bench.phi[0] > 5.0 and bench.phi[1] < -2.5, timeout_s=5, what="the wheels to spin up")
         time.sleep(1.0)
         assert bench.phi[0] == pytest.approx(6.0, abs=0.6) and bench.phi[1] == pytest.approx(-3.0, abs=0.4)
-        driver.setpoint = None
+        driver.silence()
         stopped_at = time.monotonic()
         wait_for(lambda: abs(bench.phi[0]) < 0.2 and abs(bench.phi[1]) < 0.2, timeout_s=3, what="the wheels to stop")
         print(f"wheels below 0.2 rad/s {time.monotonic() - stopped_at:.2f} s after the last setpoint")

@@ -5,7 +5,6 @@ from __future__ import annotations
 import itertools
 import math
 import threading
-import time
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -17,45 +16,15 @@ import pytest
 from schemas import keys
 from schemas.base import Header
 from schemas.files import Course, load_file
-from schemas.messages import EStop, GroundTruth, RefereeReport, WheelSpeedCommand
+from schemas.messages import EStop, GroundTruth, RefereeReport
 from services.common.codec import decode, encode
 from services.common.geomap import enu_to_geodetic
 from services.simulator.settings import COURSES, RobotParams
-from tests.integration.harness import Hub, wait_for
+from tests.integration.harness import Driver, Hub, wait_for
 
 OPEN_FIELD = COURSES / "open_field.toml"
 SPEED = "4"
 ROBOT = RobotParams()
-
-
-class Driver:
-    """Sends wheel-speed setpoints at 50 Hz (wall) from a thread, like the motion service."""
-
-    def __init__(self, hub: Hub) -> None:
-        self.hub, self.left, self.right = hub, 0.0, 0.0
-        self.sending = threading.Event()
-        self.done = threading.Event()
-        self.thread = threading.Thread(target=self._loop, daemon=True)
-        self.thread.start()
-
-    def _loop(self) -> None:
-        key = keys.WHEEL_SPEEDS.key(robot=self.hub.robot)
-        while not self.done.is_set():
-            if self.sending.is_set():
-                command = WheelSpeedCommand(header=Header(stamp_ns=0), left_rps=self.left, right_rps=self.right)
-                self.hub.session.put(key, encode(command))
-            time.sleep(0.02)
-
-    def drive(self, left: float, right: float) -> None:
-        self.left, self.right = left, right
-        self.sending.set()
-
-    def silence(self) -> None:
-        self.sending.clear()
-
-    def close(self) -> None:
-        self.done.set()
-        self.thread.join(timeout=2)
 
 
 @pytest.fixture

@@ -142,8 +142,12 @@ def test_zenoh_config_carries_the_settings(tmp_path) -> None:
     )
     config = zenoh_config(settings.zenoh)
     assert isinstance(config, zenoh.Config)
-    assert config.get_json("mode") == '"peer"'
-    assert config.get_json("listen/endpoints") == '["tcp/127.0.0.1:7001"]'
-    assert config.get_json("scouting/multicast/enabled") == "false"
+    assert config.get_json("mode") == '"router"'  # the file's: no flag or setting named the mode
+    assert config.get_json("listen/endpoints") == '["tcp/127.0.0.1:7001"]'  # a set field overrides the file
+    flagged = load_settings(CommonSettings, environ={}, overrides={"zenoh": {"config_file": str(json5),
+                                                                             "mode": "client"}})  # fmt: skip
+    assert zenoh_config(flagged.zenoh).get_json("mode") == '"client"'
+    plain = zenoh_config(load_settings(CommonSettings, environ={}, overrides={}).zenoh)
+    assert plain.get_json("mode") == '"peer"' and plain.get_json("scouting/multicast/enabled") == "false"
     with pytest.raises(SettingsError, match="does not exist"):
         load_settings(CommonSettings, environ={}, overrides={"zenoh": {"config_file": str(tmp_path / "none")}})
