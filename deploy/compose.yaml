@@ -29,7 +29,7 @@ services:
     depends_on: [router]
   orchestrator:
     image: magellan:latest
-    command: ["python", "-m", "services.orchestrator", "--mode", "client", "--connect", "tcp/router:7447", "--clock", "sim"]
+    command: ["python", "-m", "services.orchestrator", "--mode", "client", "--connect", "tcp/router:7447", "--clock", "sim", "--set", "orchestrator.state_file=/var/lib/magellan/orchestrator-state.json"]
     restart: "on-failure"
     depends_on: [router, localization, planner, motion, vision]
   simulator:

@@ -317,6 +317,10 @@ class Node:
         self._declared.append(self.session.declare_subscriber(expression, on_sample))
         self._subscribes.add(expression)
 
+    def watch(self, expression: str, callback: Callable[[zenoh.Sample], None]) -> None:
+        """Follow the liveliness tokens on ``expression`` (PUT when one appears, DELETE when it goes)."""
+        self._declared.append(self.session.liveliness().declare_subscriber(expression, callback))
+
     def _advance_sim(self, message: Any) -> None:
         assert isinstance(self.clock, SimClock)
         self.clock.advance(message.sim_time_ns)

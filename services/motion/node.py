@@ -15,6 +15,7 @@ import threading
 from collections.abc import Sequence
 from typing import Any
 
+import zenoh
 from pydantic import JsonValue
 
 from schemas import keys
@@ -134,6 +135,16 @@ class Motion:
             self.publish_zero()
 
     # ------------------------------------------------------------------ the loop
+
+    def on_orchestrator(self, sample: zenoh.Sample) -> None:
+        """The organisational level went away (a crash): nobody is steering the mission, so stop here."""
+        if sample.kind != zenoh.SampleKind.DELETE:
+            return
+        with self.lock:
+            self.core.stop()
+        self.publish_zero()
+        self.node.counters.add("orchestrator_lost")
+        log.warning("the orchestrator is gone: stopped; waiting for its next order")
 
     def publish_zero(self) -> None:
         self.out.put(WheelSpeedCommand(header=self.node.header(frame_id="base_link"), left_rps=0.0, right_rps=0.0))
@@ -263,6 +274,7 @@ def build(node: Node, settings: MotionSettings) -> None:
     node.subscribe(keys.BUMPER, motion.on_bumper)
     node.subscribe(keys.ROUTE, motion.on_route)
     node.subscribe(keys.ESTOP, motion.on_estop)
+    node.watch(keys.ALIVE.key(robot=node.robot, service="orchestrator"), motion.on_orchestrator)
     node.serve("follow_route", motion.follow_route)
     node.serve("stop", motion.stop)
     node.serve("approach_target", motion.approach_target)

@@ -167,6 +167,17 @@ class Machine:
         self.awaiting = set()
         return [EStopCommand(True, reason), Transition(previous, SAFE_STOP, "safety", reason)]
 
+    def restore(self, state: str, counters: dict[str, int], *, now_s: float) -> list[Effect]:
+        """Start in ``safe_stop`` as if ``state`` had just been interrupted (a restarted orchestrator)."""
+        if state not in self.spec.states:
+            raise ValueError(f"no state {state!r}; states are {', '.join(self.spec.states)}")
+        self.now_s = now_s
+        self.counters = dict(counters)
+        self.before_safe_stop, self.last_state, self.state = state, None, SAFE_STOP
+        self.epoch += 1
+        reason = f"restarted in the middle of the mission (it was in {state})"
+        return [EStopCommand(True, reason), Transition(None, SAFE_STOP, "safety", reason)]
+
     def resume(self, state: str | None, *, now_s: float) -> list[Effect]:
         """Leave ``safe_stop`` for ``state`` (default: the state it interrupted); release the e-stop."""
         self.now_s = now_s

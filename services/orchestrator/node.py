@@ -11,6 +11,7 @@ of them sends the machine to ``safe_stop`` and engages the e-stop; the
 
 from __future__ import annotations
 
+import json
 import logging
 import queue
 import threading
@@ -124,6 +125,7 @@ class Orchestrator:
                 )
                 self.publish_state(effect.to_state, effect.from_state)
                 log.info("%s -> %s (%s)", effect.from_state, effect.to_state, effect.reason)
+                self._save()
             elif isinstance(effect, EStopCommand):
                 self.estop_pub.put(
                     EStop(header=self.node.header(), engaged=effect.engaged, source=NAME, reason=effect.reason[:512])
@@ -208,9 +210,48 @@ class Orchestrator:
 
     # ------------------------------------------------------------------ the loop
 
+    def _saved(self) -> tuple[str, dict[str, int]] | None:
+        """The state a previous run of this orchestrator left in the state file, if it is worth resuming."""
+        table = self.settings.orchestrator
+        if table.state_file is None or not table.state_file.is_file():
+            return None
+        try:
+            saved = json.loads(table.state_file.read_text())
+            state, counters, at = str(saved["state"]), dict(saved.get("counters", {})), float(saved["at"])
+        except (OSError, ValueError, KeyError, TypeError) as error:
+            log.warning("ignoring the state file %s: %s", table.state_file, error)
+            return None
+        if state == SAFE_STOP:
+            state = str(saved.get("before_safe_stop") or "")
+        if time.time() - at > table.resume_max_age_s or state in ("", self.spec.initial):
+            return None
+        if state not in self.spec.states or self.spec.states[state].final:
+            return None
+        return state, {str(k): int(v) for k, v in counters.items()}
+
+    def _save(self) -> None:
+        path = self.settings.orchestrator.state_file
+        if path is None:
+            return
+        record = {"state": self.machine.state, "before_safe_stop": self.machine.before_safe_stop,
+                  "counters": self.machine.counters, "at": time.time()}  # fmt: skip
+        try:
+            staging = path.with_name(f".{path.name}.new")
+            staging.write_text(json.dumps(record))
+            staging.replace(path)
+        except OSError as error:
+            log.warning("cannot keep the state in %s: %s", path, error)
+
     def loop(self, stop: threading.Event) -> None:
-        """Start the machine, then serve events until the node stops."""
-        self.apply(self.machine.start(self.now_s()))
+        """Start the machine (or pick the mission up where a previous run left it), then serve events."""
+        saved = self._saved()
+        if saved is None:
+            self.apply(self.machine.start(self.now_s()))
+        else:
+            log.warning("restarted mid-mission in %s: safe stop until every module answers, then resuming", saved[0])
+            self.apply(self.machine.restore(saved[0], saved[1], now_s=self.now_s()))
+            self.stopped_for_module = True
+            self.events.put(("auto_resume", "restart"))
         next_tick = time.monotonic()
         while not stop.is_set():
             try:

@@ -24,6 +24,14 @@ class OrchestratorTable(Section):
     resume_when_back: bool = Field(
         default=True, description="Leave a safe stop caused by a lost module once every module is alive again."
     )
+    state_file: Path | None = Field(
+        default=None,
+        description="Where the machine's state is kept across a restart (a crash, or systemd's watchdog): a "
+        "restarted orchestrator enters safe_stop and resumes where the mission was once every module answers.",
+    )
+    resume_max_age_s: float = Field(
+        default=120.0, gt=0.0, le=3600.0, description="A state file older than this is a past mission: ignored."
+    )
 
 
 class OrchestratorSettings(CommonSettings):

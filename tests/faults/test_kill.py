@@ -6,8 +6,11 @@ launcher's health watchdog killing the hung process (SIGSTOP), and once the laun
 service the mission resumes and still touches the destination. Figures come from the run's recording
 (``run.mcap``: wall receipt times and sim-time stamps).
 
-Reduced form (CI): kill -9 motion, SIGSTOP localization. Full form, every functional service with both
-signals: ``make faults`` (``MAGELLAN_FAULTS=full``).
+Killing the orchestrator: motion stops the wheels at once (it watches the orchestrator's token), and the
+restarted orchestrator reads its state file, safe-stops and resumes the mission where it was.
+
+Reduced form (CI): kill -9 motion, SIGSTOP localization, kill -9 the orchestrator. Full form, every
+functional service with both signals: ``make faults`` (``MAGELLAN_FAULTS=full``).
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ CASES = (
     [(name, sig) for name in SERVICES for sig in ("SIGKILL", "SIGSTOP")]
     if FULL
     else [("motion", "SIGKILL"), ("localization", "SIGSTOP")]
-)
+) + [("orchestrator", "SIGKILL")]
 COMMAND_PERIOD_S = 0.05
 """Motion publishes setpoints at 20 Hz: the stream has stopped when the next one was due."""
 WATCHDOG_S = 4.0
@@ -66,7 +69,7 @@ class Injector:
 def analyse(recording: Path, fault: Injector) -> dict[str, float | None]:
     """Latencies of the fault from the recording."""
     assert fault.at_wall_ns is not None
-    commands: list[tuple[int, int]] = []  # (wall ns received, sim stamp ns)
+    commands: list[tuple[int, int, bool]] = []  # (wall ns received, sim stamp ns, both setpoints zero)
     held: list[tuple[int, bool]] = []  # (sim stamp ns, motors held)
     safe_stop_wall: int | None = None
     resumed_wall: int | None = None
@@ -74,7 +77,9 @@ def analyse(recording: Path, fault: Injector) -> dict[str, float | None]:
         for _schema, channel, message in make_reader(stream).iter_messages():
             topic = channel.topic
             if topic == keys.WHEEL_SPEEDS.key():
-                commands.append((message.log_time, json.loads(message.data)["header"]["stamp_ns"]))
+                command = json.loads(message.data)
+                zero = command["left_rps"] == 0.0 and command["right_rps"] == 0.0
+                commands.append((message.log_time, command["header"]["stamp_ns"], zero))
             elif topic == keys.GROUND_TRUTH.key():
                 truth = json.loads(message.data)
                 held.append((truth["header"]["stamp_ns"], truth["motors_held"]))
@@ -84,14 +89,16 @@ def analyse(recording: Path, fault: Injector) -> dict[str, float | None]:
                     safe_stop_wall = message.log_time
                 elif safe_stop_wall is not None and transition["from_state"] == "safe_stop" and resumed_wall is None:
                     resumed_wall = message.log_time
+    zeroed = next((w for w, _s, z in commands if w >= fault.at_wall_ns and z), None)
     result: dict[str, float | None] = {
+        "zero_command_after_fault_s": None if zeroed is None else (zeroed - fault.at_wall_ns) / 1e9,
         "safe_stop_after_fault_s": None if safe_stop_wall is None else (safe_stop_wall - fault.at_wall_ns) / 1e9,
         "resumed_after_fault_s": None if resumed_wall is None else (resumed_wall - fault.at_wall_ns) / 1e9,
         "held_after_stream_stopped_s": None,
     }
     # the command stream's gap that follows the fault, in sim time (the watchdog lives in sim time)
     after = [c for c in commands if c[0] >= fault.at_wall_ns - 200_000_000]
-    for (_w0, s0), (_w1, s1) in itertools.pairwise(after):
+    for (_w0, s0, _z0), (_w1, s1, _z1) in itertools.pairwise(after):
         if s1 - s0 > 500_000_000:
             stopped_ns = s0 + COMMAND_PERIOD_S * 1e9
             first_held = next((t for t, h in held if t >= s0 and h), None)
@@ -113,7 +120,14 @@ def test_a_service_dies_or_hangs_mid_run_and_the_mission_still_touches_the_desti
     figures = analyse(Path(result.recording), fault)
     print(f"{sig} {service}: {json.dumps(figures)}; restarts {fault.restarts}; "
           f"destination touched {result.destination_touched} ({result.reason}, {result.final_state})")  # fmt: skip
-    liveliness_limit = 1.0 if sig == "SIGKILL" else WATCHDOG_S + 1.5
+    if service == "orchestrator":
+        # nobody steers: motion stops at once on the lost token; the restarted orchestrator safe-stops, then
+        # resumes where the mission was (its state file)
+        zeroed = figures["zero_command_after_fault_s"]
+        assert zeroed is not None and zeroed <= 0.300
+        liveliness_limit = 20.0  # its own start-up
+    else:
+        liveliness_limit = 1.0 if sig == "SIGKILL" else WATCHDOG_S + 1.5
     assert figures["safe_stop_after_fault_s"] is not None and figures["safe_stop_after_fault_s"] <= liveliness_limit
     if service == "motion":  # its command stream stopped: the executive's watchdog held the motors
         held = figures["held_after_stream_stopped_s"]

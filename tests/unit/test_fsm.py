@@ -366,3 +366,13 @@ def test_a_stray_carriage_return_is_reported_not_crashed_on() -> None:
 
     with pytest.raises(FsmFileError, match=r"unexpected character"):
         parse("\r @Actions\n+ stop: motion.stop\n", "cr.fsm")
+
+
+def test_a_restarted_orchestrator_restores_into_safe_stop_and_resumes_where_it_was() -> None:
+    fsm = machine()
+    state = sorted(s for s in fsm.spec.states if s != fsm.spec.initial and not fsm.spec.states[s].final)[0]
+    effects = fsm.restore(state, {"plan_failures": 2}, now_s=5.0)
+    assert kinds(effects) == ["estop True", "-> safe_stop"] and fsm.counters == {"plan_failures": 2}
+    assert kinds(fsm.resume(None, now_s=6.0))[:2] == ["estop False", f"-> {state}"]
+    with pytest.raises(ValueError, match="no state"):
+        machine().restore("nowhere", {}, now_s=0.0)
