@@ -19,32 +19,20 @@ const uint8_t CONTACT_BAR = 22;  // to ground when pressed, internal pull-up
 const uint8_t FIRMWARE_MAJOR = 1, FIRMWARE_MINOR = 0;
 
 const uint32_t ODOMETRY_PERIOD_US = 10000;
-const uint32_t ANNOUNCE_PERIOD_MS = 500;
-const uint32_t HEARTBEAT_PERIOD_MS = 100;
 const uint32_t MOTOR_WATCHDOG_MS = 300;
-const uint32_t HOST_SILENCE_MS = 500;
 const int32_t SUPPLY_MV = 12000;
+
+void write_serial(const uint8_t* wire, size_t n) {
+  if (Serial.availableForWrite() >= static_cast<int>(n)) Serial.write(wire, n);  // never block the loop
+}
 
 volatile int32_t left_ticks = 0, right_ticks = 0;
 ml::Receiver receiver;
-ml::SequenceCheck host_sequence;
-uint16_t seq = 0;
-bool connected = false;
-uint32_t last_host_ms = 0, last_motor_ms = 0, next_announce_ms = 0, next_beat_ms = 0, next_odometry_us = 0;
+ml::BoardSession session(ml::MOTOR_BOARD, FIRMWARE_MAJOR, FIRMWARE_MINOR, write_serial);
+uint32_t last_motor_ms = 0, next_odometry_us = 0;
 
 void on_left() { left_ticks += digitalRead(ENC_LEFT_B) ? -1 : 1; }
 void on_right() { right_ticks += digitalRead(ENC_RIGHT_B) ? 1 : -1; }  // mirrored mounting
-
-void send(uint8_t type, const uint8_t* payload, size_t length) {
-  uint8_t wire[ml::MAX_WIRE];
-  size_t n = ml::encode_frame(type, seq++, payload, length, wire);
-  if (n && Serial.availableForWrite() >= static_cast<int>(n)) Serial.write(wire, n);  // never block the loop
-}
-
-void send_hello() {
-  uint8_t p[4] = {ml::PROTOCOL_VERSION, ml::MOTOR_BOARD, FIRMWARE_MAJOR, FIRMWARE_MINOR};
-  send(ml::HELLO, p, sizeof p);
-}
 
 void drive(uint8_t pwm_pin, uint8_t dir_pin, int16_t millivolts) {
   int32_t mv = constrain(static_cast<int32_t>(millivolts), -SUPPLY_MV, SUPPLY_MV);
@@ -58,17 +46,7 @@ void motors_off() {
 }
 
 void handle(const ml::Frame& f, uint32_t now_ms) {
-  last_host_ms = now_ms;
-  if (f.type == ml::HELLO && f.length == 4) {
-    if (f.payload[0] == ml::PROTOCOL_VERSION && f.payload[1] == ml::HOST) {
-      if (!connected) send_hello();
-      connected = true;
-      host_sequence.reset();
-      host_sequence.accept(f.seq);
-    }
-    return;
-  }
-  if (!connected || !host_sequence.accept(f.seq)) return;
+  if (!session.accept(f, now_ms)) return;
   if (f.type == ml::MOTOR && f.length == 4) {
     drive(PWM_LEFT, DIR_LEFT, ml::get_i16(f.payload));
     drive(PWM_RIGHT, DIR_RIGHT, ml::get_i16(f.payload + 2));
@@ -100,21 +78,9 @@ void loop() {
   while (Serial.available() > 0) {
     if (receiver.feed(static_cast<uint8_t>(Serial.read()))) handle(receiver.frame, now_ms);
   }
-  if (connected && now_ms - last_host_ms > HOST_SILENCE_MS) connected = false;
+  bool connected = session.tick(now_ms);
   if (!connected || now_ms - last_motor_ms > MOTOR_WATCHDOG_MS) motors_off();
-  if (!connected) {
-    if (static_cast<int32_t>(now_ms - next_announce_ms) >= 0) {
-      send_hello();
-      next_announce_ms = now_ms + ANNOUNCE_PERIOD_MS;
-    }
-    return;
-  }
-  if (static_cast<int32_t>(now_ms - next_beat_ms) >= 0) {
-    uint8_t p[4];
-    ml::put_u32(p, now_ms);
-    send(ml::HEARTBEAT, p, sizeof p);
-    next_beat_ms = now_ms + HEARTBEAT_PERIOD_MS;
-  }
+  if (!connected) return;
   uint32_t now_us = micros();
   if (static_cast<int32_t>(now_us - next_odometry_us) >= 0) {
     next_odometry_us += ODOMETRY_PERIOD_US;
@@ -126,6 +92,6 @@ void loop() {
     ml::put_i32(p + 4, left);
     ml::put_i32(p + 8, right);
     p[12] = digitalRead(CONTACT_BAR) == LOW ? 1 : 0;
-    send(ml::ODOMETRY, p, sizeof p);
+    session.send(ml::ODOMETRY, p, sizeof p);
   }
 }

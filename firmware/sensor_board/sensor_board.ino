@@ -20,32 +20,22 @@ const uint8_t FIRMWARE_MAJOR = 1, FIRMWARE_MINOR = 0;
 const uint8_t MPU = 0x68, AK8963 = 0x0C;
 
 const uint32_t IMU_PERIOD_US = 10000, SONAR_PERIOD_MS = 100, BUTTONS_PERIOD_MS = 100, DEBOUNCE_MS = 20;
-const uint32_t ANNOUNCE_PERIOD_MS = 500, HEARTBEAT_PERIOD_MS = 100, HOST_SILENCE_MS = 500;
 const float GYRO_RPS_PER_LSB = 500.0f / 32768.0f * 0.01745329f;  // +-500 deg/s range
 const float ACCEL_MPS2_PER_LSB = 4.0f * 9.80665f / 32768.0f;     // +-4 g range
 const float MAG_UT_PER_LSB = 0.15f;                                // 16-bit output
 const uint16_t NO_ECHO = 0xFFFF, MAX_RANGE_MM = 6000;
 
+void write_serial(const uint8_t* wire, size_t n) {
+  if (Serial.availableForWrite() >= static_cast<int>(n)) Serial.write(wire, n);  // never block the loop
+}
+
 ml::Receiver receiver;
-ml::SequenceCheck host_sequence;
-uint16_t seq = 0;
-bool connected = false;
+ml::BoardSession session(ml::SENSOR_BOARD, FIRMWARE_MAJOR, FIRMWARE_MINOR, write_serial);
 uint8_t light = ml::LIGHT_SOLID;
 uint8_t buttons = 0, buttons_raw = 0;
 uint32_t buttons_changed_ms = 0;
-uint32_t last_host_ms = 0, next_announce_ms = 0, next_beat_ms = 0, next_sonar_ms = 0, next_buttons_ms = 0;
+uint32_t next_sonar_ms = 0, next_buttons_ms = 0;
 uint32_t next_imu_us = 0;
-
-void send(uint8_t type, const uint8_t* payload, size_t length) {
-  uint8_t wire[ml::MAX_WIRE];
-  size_t n = ml::encode_frame(type, seq++, payload, length, wire);
-  if (n && Serial.availableForWrite() >= static_cast<int>(n)) Serial.write(wire, n);
-}
-
-void send_hello() {
-  uint8_t p[4] = {ml::PROTOCOL_VERSION, ml::SENSOR_BOARD, FIRMWARE_MAJOR, FIRMWARE_MINOR};
-  send(ml::HELLO, p, sizeof p);
-}
 
 void write_register(uint8_t device, uint8_t reg, uint8_t value) {
   Wire.beginTransmission(device);
@@ -92,7 +82,7 @@ void send_imu(uint32_t now_us) {
   ml::put_f32(p + 28, my * MAG_UT_PER_LSB);
   ml::put_f32(p + 32, mx * MAG_UT_PER_LSB);
   ml::put_f32(p + 36, -mz * MAG_UT_PER_LSB);
-  send(ml::IMU, p, sizeof p);
+  session.send(ml::IMU, p, sizeof p);
 }
 
 void send_sonar(uint32_t now_us) {
@@ -103,28 +93,18 @@ void send_sonar(uint32_t now_us) {
     uint32_t mm = static_cast<uint32_t>(analogRead(SONAR_PINS[i])) * 254u / 20u;  // 2 counts per inch (5 V)
     ml::put_u16(p + 5 + 2 * i, mm >= MAX_RANGE_MM ? NO_ECHO : static_cast<uint16_t>(mm));
   }
-  send(ml::SONAR, p, sizeof p);
+  session.send(ml::SONAR, p, sizeof p);
 }
 
 void update_light(uint32_t now_ms) {
-  uint8_t pattern = connected ? light : static_cast<uint8_t>(ml::LIGHT_FAST_BLINK);
+  uint8_t pattern = session.connected() ? light : static_cast<uint8_t>(ml::LIGHT_FAST_BLINK);
   bool on = pattern == ml::LIGHT_SOLID || (pattern == ml::LIGHT_SLOW_BLINK && (now_ms / 500) % 2 == 0) ||
             (pattern == ml::LIGHT_FAST_BLINK && (now_ms / 100) % 2 == 0);
   digitalWrite(LIGHT_PIN, on ? HIGH : LOW);
 }
 
 void handle(const ml::Frame& f, uint32_t now_ms) {
-  last_host_ms = now_ms;
-  if (f.type == ml::HELLO && f.length == 4) {
-    if (f.payload[0] == ml::PROTOCOL_VERSION && f.payload[1] == ml::HOST) {
-      if (!connected) send_hello();
-      connected = true;
-      host_sequence.reset();
-      host_sequence.accept(f.seq);
-    }
-    return;
-  }
-  if (!connected || !host_sequence.accept(f.seq)) return;
+  if (!session.accept(f, now_ms)) return;
   if (f.type == ml::LIGHT && f.length == 1 && f.payload[0] <= ml::LIGHT_FAST_BLINK) light = f.payload[0];
 }
 
@@ -144,7 +124,7 @@ void loop() {
   while (Serial.available() > 0) {
     if (receiver.feed(static_cast<uint8_t>(Serial.read()))) handle(receiver.frame, now_ms);
   }
-  if (connected && now_ms - last_host_ms > HOST_SILENCE_MS) connected = false;
+  bool connected = session.tick(now_ms);
   update_light(now_ms);
   uint8_t raw = (digitalRead(START_BUTTON) == LOW ? 1 : 0) | (digitalRead(STOP_BUTTON) == LOW ? 2 : 0);
   if (raw != buttons_raw) {
@@ -153,19 +133,7 @@ void loop() {
   }
   bool changed = buttons_raw != buttons && now_ms - buttons_changed_ms >= DEBOUNCE_MS;
   if (changed) buttons = buttons_raw;
-  if (!connected) {
-    if (static_cast<int32_t>(now_ms - next_announce_ms) >= 0) {
-      send_hello();
-      next_announce_ms = now_ms + ANNOUNCE_PERIOD_MS;
-    }
-    return;
-  }
-  if (static_cast<int32_t>(now_ms - next_beat_ms) >= 0) {
-    uint8_t p[4];
-    ml::put_u32(p, now_ms);
-    send(ml::HEARTBEAT, p, sizeof p);
-    next_beat_ms = now_ms + HEARTBEAT_PERIOD_MS;
-  }
+  if (!connected) return;
   uint32_t now_us = micros();
   if (static_cast<int32_t>(now_us - next_imu_us) >= 0) {
     next_imu_us += IMU_PERIOD_US;
@@ -177,6 +145,6 @@ void loop() {
   }
   if (changed || static_cast<int32_t>(now_ms - next_buttons_ms) >= 0) {
     next_buttons_ms = now_ms + BUTTONS_PERIOD_MS;
-    send(ml::BUTTONS, &buttons, 1);
+    session.send(ml::BUTTONS, &buttons, 1);
   }
 }

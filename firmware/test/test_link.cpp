@@ -2,6 +2,8 @@
 //
 //   test_link vectors FILE   check every line of firmware/test/vectors.txt: encode, decode, every bit flip refused
 //   test_link encode         stdin lines "TYPE SEQ PAYLOAD_HEX" -> stdout frame hex (for the Python cross-check)
+//   test_link session        BoardSession against a scripted host: announce, handshake, heartbeats, duplicates,
+//                            host silence, a new HELLO after a reboot of the host
 //   test_link decode         stdin lines of stream hex -> stdout "TYPE SEQ PAYLOAD_HEX" per accepted frame, then
 //                            "counts BAD_COBS BAD_LENGTH BAD_CRC TOO_LONG"
 // Built and run by tests/unit/test_gateway_protocol.py with the host's g++.
@@ -91,6 +93,67 @@ int check_vectors(const char* path) {
   return failures == 0 && checked > 0 ? 0 : 1;
 }
 
+std::vector<ml::Frame> sent;  // what the board under test wrote, decoded
+
+void capture(const uint8_t* wire, size_t n) {
+  ml::Receiver receiver;
+  for (size_t i = 0; i < n; ++i) {
+    if (receiver.feed(wire[i])) sent.push_back(receiver.frame);
+  }
+}
+
+ml::Frame host_frame(uint8_t type, uint16_t seq, const uint8_t* payload, uint8_t length) {
+  ml::Frame f;
+  f.type = type;
+  f.seq = seq;
+  f.length = length;
+  if (length) memcpy(f.payload, payload, length);
+  return f;
+}
+
+int check_session() {
+  int failures = 0;
+#define EXPECT(cond)                                    \
+  do {                                                  \
+    if (!(cond)) {                                      \
+      fprintf(stderr, "session: failed %s\n", #cond); \
+      ++failures;                                       \
+    }                                                   \
+  } while (0)
+  ml::BoardSession session(ml::SENSOR_BOARD, 1, 2, capture);
+  EXPECT(!session.tick(0));  // not connected: announces
+  EXPECT(sent.size() == 1 && sent[0].type == ml::HELLO && sent[0].payload[1] == ml::SENSOR_BOARD);
+  session.tick(100);
+  EXPECT(sent.size() == 1);  // no second HELLO before 500 ms
+  session.tick(500);
+  EXPECT(sent.size() == 2 && sent[1].type == ml::HELLO && sent[1].seq == 1);
+  uint8_t wrong[4] = {9, ml::HOST, 0, 0};
+  EXPECT(!session.accept(host_frame(ml::HELLO, 0, wrong, 4), 510) && !session.connected());  // other version
+  uint8_t hello[4] = {ml::PROTOCOL_VERSION, ml::HOST, 0, 0};
+  EXPECT(!session.accept(host_frame(ml::HELLO, 7, hello, 4), 520) && session.connected());
+  EXPECT(sent.size() == 3 && sent.back().type == ml::HELLO);  // answered once
+  uint8_t light[1] = {ml::LIGHT_SLOW_BLINK};
+  EXPECT(session.accept(host_frame(ml::LIGHT, 8, light, 1), 530));
+  EXPECT(!session.accept(host_frame(ml::LIGHT, 8, light, 1), 540));  // duplicate
+  EXPECT(!session.accept(host_frame(ml::LIGHT, 6, light, 1), 545));  // older
+  uint8_t beat[4] = {0, 0, 0, 0};
+  EXPECT(!session.accept(host_frame(ml::HEARTBEAT, 9, beat, 4), 550));  // the session's business
+  EXPECT(session.tick(560) && sent.back().type == ml::HEARTBEAT);
+  size_t before = sent.size();
+  session.tick(600);
+  EXPECT(sent.size() == before);  // next heartbeat only 100 ms later
+  session.tick(660);
+  EXPECT(sent.size() == before + 1 && sent.back().type == ml::HEARTBEAT);
+  EXPECT(!session.tick(1100) && !session.connected());  // 550 ms of host silence
+  EXPECT(sent.back().type == ml::HELLO);  // announcing again
+  EXPECT(!session.accept(host_frame(ml::HELLO, 0, hello, 4), 1200) && session.connected());
+  EXPECT(session.accept(host_frame(ml::LIGHT, 1, light, 1), 1210));  // the host restarted its numbering
+  for (size_t i = 1; i < sent.size(); ++i) EXPECT(sent[i].seq == static_cast<uint16_t>(sent[i - 1].seq + 1));
+#undef EXPECT
+  printf("session checked, %d failures\n", failures);
+  return failures == 0 ? 0 : 1;
+}
+
 int encode_lines() {
   std::string line;
   while (read_line(stdin, line)) {
@@ -128,7 +191,8 @@ int decode_lines() {
 int main(int argc, char** argv) {
   if (argc == 3 && strcmp(argv[1], "vectors") == 0) return check_vectors(argv[2]);
   if (argc == 2 && strcmp(argv[1], "encode") == 0) return encode_lines();
+  if (argc == 2 && strcmp(argv[1], "session") == 0) return check_session();
   if (argc == 2 && strcmp(argv[1], "decode") == 0) return decode_lines();
-  fprintf(stderr, "usage: test_link vectors FILE | encode | decode\n");
+  fprintf(stderr, "usage: test_link vectors FILE | session | encode | decode\n");
   return 2;
 }

@@ -215,6 +215,12 @@ def test_the_firmware_passes_the_shared_vectors(link_binary: Path) -> None:
     assert f"{len(vector_messages())} vectors checked, 0 failures" in done.stdout
 
 
+def test_the_firmware_session_announces_answers_beats_and_notices_silence(link_binary: Path) -> None:
+    done = subprocess.run([str(link_binary), "session"], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert "session checked, 0 failures" in done.stdout
+
+
 @settings(max_examples=40, deadline=None)
 @given(st.lists(st.tuples(seqs, messages), min_size=1, max_size=30))
 def test_the_firmware_encodes_what_python_encodes(link_binary: Path, items) -> None:

@@ -145,6 +145,54 @@ bool SequenceCheck::accept(uint16_t seq) {
   return true;
 }
 
+BoardSession::BoardSession(Role role, uint8_t firmware_major, uint8_t firmware_minor, WriteFn write)
+    : role_(role), major_(firmware_major), minor_(firmware_minor), write_(write), seq_(0), connected_(false),
+      last_host_ms_(0), next_announce_ms_(0), next_beat_ms_(0) {}
+
+void BoardSession::send(uint8_t type, const uint8_t* payload, size_t length) {
+  uint8_t wire[MAX_WIRE];
+  size_t n = encode_frame(type, seq_++, payload, length, wire);
+  if (n) write_(wire, n);
+}
+
+void BoardSession::hello() {
+  uint8_t p[4] = {PROTOCOL_VERSION, role_, major_, minor_};
+  send(HELLO, p, sizeof p);
+}
+
+bool BoardSession::accept(const Frame& f, uint32_t now_ms) {
+  last_host_ms_ = now_ms;
+  if (f.type == HELLO && f.length == 4) {
+    if (f.payload[0] == PROTOCOL_VERSION && f.payload[1] == HOST) {
+      if (!connected_) hello();
+      connected_ = true;
+      host_.reset();
+      host_.accept(f.seq);
+    }
+    return false;
+  }
+  if (!connected_ || !host_.accept(f.seq)) return false;
+  return f.type != HEARTBEAT;
+}
+
+bool BoardSession::tick(uint32_t now_ms) {
+  if (connected_ && now_ms - last_host_ms_ > HOST_SILENCE_MS) connected_ = false;
+  if (!connected_) {
+    if (static_cast<int32_t>(now_ms - next_announce_ms_) >= 0) {
+      hello();
+      next_announce_ms_ = now_ms + ANNOUNCE_PERIOD_MS;
+    }
+    return false;
+  }
+  if (static_cast<int32_t>(now_ms - next_beat_ms_) >= 0) {
+    uint8_t p[4];
+    put_u32(p, now_ms);
+    send(HEARTBEAT, p, sizeof p);
+    next_beat_ms_ = now_ms + HEARTBEAT_PERIOD_MS;
+  }
+  return true;
+}
+
 void put_u16(uint8_t* p, uint16_t v) {
   p[0] = static_cast<uint8_t>(v);
   p[1] = static_cast<uint8_t>(v >> 8);

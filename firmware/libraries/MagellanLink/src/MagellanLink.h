@@ -87,6 +87,39 @@ class SequenceCheck {
   uint16_t last_;
 };
 
+// The board's side of a session with the host (docs/protocol.md "Session"): HELLO every 500 ms until the
+// host says HELLO with this protocol version, then a HEARTBEAT every 100 ms; 500 ms without any frame from
+// the host and the board drops back to announcing. Frames go out through `write` with this board's own
+// sequence numbers; the host's are checked (duplicates and older frames are dropped).
+typedef void (*WriteFn)(const uint8_t* data, size_t length);
+
+class BoardSession {
+ public:
+  BoardSession(Role role, uint8_t firmware_major, uint8_t firmware_minor, WriteFn write);
+  // One frame to the host.
+  void send(uint8_t type, const uint8_t* payload, size_t length);
+  // A frame from the host: true when it is a new in-session frame for the sketch to act on (HELLO,
+  // HEARTBEAT, duplicates and frames outside a session are the session's own business).
+  bool accept(const Frame& frame, uint32_t now_ms);
+  // Call every loop: announces, heartbeats, notices host silence. Returns connected().
+  bool tick(uint32_t now_ms);
+  bool connected() const { return connected_; }
+
+  static const uint32_t ANNOUNCE_PERIOD_MS = 500;
+  static const uint32_t HEARTBEAT_PERIOD_MS = 100;
+  static const uint32_t HOST_SILENCE_MS = 500;
+
+ private:
+  void hello();
+  Role role_;
+  uint8_t major_, minor_;
+  WriteFn write_;
+  SequenceCheck host_;
+  uint16_t seq_;
+  bool connected_;
+  uint32_t last_host_ms_, next_announce_ms_, next_beat_ms_;
+};
+
 // Little-endian field access.
 void put_u16(uint8_t* p, uint16_t v);
 void put_u32(uint8_t* p, uint32_t v);
