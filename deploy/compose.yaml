@@ -9,31 +9,31 @@ services:
     ports: ["7447:7447"]
   localization:
     image: magellan:latest
-    command: ["python", "-m", "services.localization", "--mode", "client", "--connect", "tcp/router:7447", "--course", "/app/services/simulator/courses/robogames.toml", "--clock", "sim"]
+    command: ["python", "-m", "services.localization", "--mode", "client", "--connect", "tcp/router:7447", "--course", "/app/services/simulator/courses/robogames.toml", "--clock", "sim", "--set", "clock.lockstep=false"]
     restart: "on-failure"
     depends_on: [router]
   planner:
     image: magellan:latest
-    command: ["python", "-m", "services.planner", "--mode", "client", "--connect", "tcp/router:7447", "--course", "/app/services/simulator/courses/robogames.toml", "--clock", "sim", "--set", "planner.seed=1"]
+    command: ["python", "-m", "services.planner", "--mode", "client", "--connect", "tcp/router:7447", "--course", "/app/services/simulator/courses/robogames.toml", "--clock", "sim", "--set", "planner.seed=1", "--set", "clock.lockstep=false"]
     restart: "on-failure"
     depends_on: [router]
   motion:
     image: magellan:latest
-    command: ["python", "-m", "services.motion", "--mode", "client", "--connect", "tcp/router:7447", "--clock", "sim"]
+    command: ["python", "-m", "services.motion", "--mode", "client", "--connect", "tcp/router:7447", "--clock", "sim", "--set", "clock.lockstep=false"]
     restart: "on-failure"
     depends_on: [router]
   vision:
     image: magellan:latest
-    command: ["python", "-m", "services.vision", "--mode", "client", "--connect", "tcp/router:7447", "--clock", "sim"]
+    command: ["python", "-m", "services.vision", "--mode", "client", "--connect", "tcp/router:7447", "--clock", "sim", "--set", "clock.lockstep=false"]
     restart: "on-failure"
     depends_on: [router]
   orchestrator:
     image: magellan:latest
-    command: ["python", "-m", "services.orchestrator", "--mode", "client", "--connect", "tcp/router:7447", "--clock", "sim", "--set", "orchestrator.state_file=/var/lib/magellan/orchestrator-state.json"]
+    command: ["python", "-m", "services.orchestrator", "--mode", "client", "--connect", "tcp/router:7447", "--clock", "sim", "--set", "orchestrator.state_file=/var/lib/magellan/orchestrator-state.json", "--set", "clock.lockstep=false"]
     restart: "on-failure"
     depends_on: [router, localization, planner, motion, vision]
   simulator:
     image: magellan:latest
-    command: ["python", "-m", "services.simulator", "--mode", "client", "--connect", "tcp/router:7447", "--course", "/app/services/simulator/courses/robogames.toml", "--speed", "1", "--seed", "1"]
+    command: ["python", "-m", "services.simulator", "--mode", "client", "--connect", "tcp/router:7447", "--course", "/app/services/simulator/courses/robogames.toml", "--speed", "1", "--seed", "1", "--set", "simulator.lockstep=false"]
     restart: "on-failure"
     depends_on: [router, orchestrator]

@@ -14,7 +14,7 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, ClassVar, Literal, Self, TypeVar
 
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from schemas.base import Model, Name, NonNegative, Point2
 
@@ -300,10 +300,30 @@ class Noise(Model):
     gps_jumps: list[GpsJump] = Field(default_factory=list, max_length=64)
 
 
-class Course(Model):
-    """A simulated RoboMagellan course: map, mission, hidden obstacles, terrain, noise."""
+class CourseReference(Model):
+    """What a generated course knows of its best run (``magellan course generate``): the grid-optimal path
+    through the best cone order on the map, and the ideal score (that path at cruise speed, times the
+    multipliers of the bonus cones on it). Computed by the generator, independently of the planner."""
 
-    schema_version: ClassVar[int] = 4
+    kind: str = Field(max_length=64, description="campus, sports, open, competition, or user (a given map).")
+    seed: int = Field(ge=0)
+    order: list[Name] = Field(min_length=1, max_length=64, description="Cones in the best order, destination last.")
+    length_m: NonNegative = Field(description="Length of the grid-optimal path through that order, m.")
+    cruise_mps: float = Field(gt=0.0, le=10.0)
+    ideal_time_s: NonNegative
+    ideal_score_s: NonNegative
+    clearance_m: NonNegative = Field(description="Obstacles were grown by this much (the rover's footprint), m.")
+    path: list[Point2] = Field(default_factory=list, max_length=4096, description="The path, thinned.")
+
+
+class Course(Model):
+    """A simulated RoboMagellan course: map, mission, hidden obstacles, terrain, noise.
+
+    ``mission`` may be written in decimal degrees or, as organisers print it, in degrees and decimal
+    minutes (``latitude = "S 33 51.1234"``); it is held in decimal degrees.
+    """
+
+    schema_version: ClassVar[int] = 5
 
     name: Name
     description: str = Field(default="", max_length=2048)
@@ -320,6 +340,20 @@ class Course(Model):
     lighting: Literal["day", "dusk", "night"] = "day"
     magnetic_declination_deg: float = Field(default=0.0, ge=-180.0, le=180.0, description="East positive.")
     time_limit_s: float = Field(default=600.0, gt=0.0, le=3600.0)
+    reference: CourseReference | None = None
+
+    @field_validator("mission", mode="before")
+    @classmethod
+    def _mission_in_ddm(cls, value: object) -> object:
+        """A mission whose positions are degrees and decimal minutes is converted to decimal degrees."""
+        if isinstance(value, dict) and _uses_ddm(value):
+            return MissionDdm.model_validate(value).to_decimal()
+        return value
+
+
+def _uses_ddm(mission: dict[str, object]) -> bool:
+    start = mission.get("start")
+    return isinstance(start, dict) and "latitude" in start
 
 
 # --------------------------------------------------------------------------- loading

@@ -34,6 +34,7 @@ from schemas.messages import (
     RegistryReply,
     Route,
     SonarScan,
+    StepDone,
     TargetTrack,
     WheelOdometry,
     WheelSpeedCommand,
@@ -215,7 +216,24 @@ FSM_TRANSITION = _topic(
     lossless=True,
 )
 SIM_CLOCK = _topic(
-    "sim/clock", Clock, "simulator", (ALL,), 100.0, "Simulation time; services follow it in simulation.", sim_only=True
+    "sim/clock",
+    Clock,
+    "simulator",
+    (ALL,),
+    100.0,
+    "Simulation time; services follow it in simulation (in lockstep: one step each).",
+    sim_only=True,
+    lossless=True,
+)
+STEP_DONE = _topic(
+    "sim/step_done/{service}",
+    StepDone,
+    "{service}",
+    ("simulator",),
+    50.0,
+    "Lockstep: the service has consumed the step (services/common/lockstep.py).",
+    sim_only=True,
+    lossless=True,
 )
 GROUND_TRUTH = _topic(
     "sim/ground_truth",
@@ -303,6 +321,7 @@ REGISTRY_KEYS: tuple[KeySpec, ...] = (
     FSM_STATE,
     FSM_TRANSITION,
     SIM_CLOCK,
+    STEP_DONE,
     GROUND_TRUTH,
     REFEREE,
     HEALTH,

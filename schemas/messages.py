@@ -321,11 +321,35 @@ class Health(Message):
 # --------------------------------------------------------------------------- simulation only
 
 
+PublishedCounts = Annotated[dict[str, Annotated[int, Field(ge=0)]], Field(max_length=4096)]
+"""Messages published so far per concrete key (lockstep bookkeeping, services/common/lockstep.py)."""
+
+
 class Clock(Message):
     """Simulation time, published by the simulator; every service follows it in simulation."""
 
+    schema_version: ClassVar[int] = 2
     sim_time_ns: int = Field(ge=0)
     speed: float = Field(default=1.0, gt=0.0, le=10_000.0, description="Real-time factor.")
+    lockstep: bool = Field(default=False, description="Each service answers this step on sim/step_done.")
+    published: PublishedCounts = Field(
+        default_factory=dict, description="Lockstep: messages every participant had published when the step began."
+    )
+
+
+class StepDone(Message):
+    """A service has consumed a lockstep step: what it had published by then (lockstep.py)."""
+
+    service: Name
+    sim_time_ns: int = Field(ge=0)
+    published: PublishedCounts = Field(default_factory=dict)
+
+
+class LockstepNote(Model):
+    """Attachment of an action query (the caller's step) and of its reply (the callee's counts after it)."""
+
+    step_ns: int | None = Field(default=None, ge=0)
+    published: PublishedCounts = Field(default_factory=dict)
 
 
 class GroundTruth(Message):
@@ -397,6 +421,7 @@ __all__ = [
     "Health",
     "HealthStatus",
     "Imu",
+    "LockstepNote",
     "PoseWithCovariance",
     "RefereeReport",
     "RegistryEntry",
@@ -404,6 +429,7 @@ __all__ = [
     "Route",
     "Segment",
     "SonarScan",
+    "StepDone",
     "TargetTrack",
     "WheelOdometry",
     "WheelSpeedCommand",

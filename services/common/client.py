@@ -2,29 +2,61 @@
 
 from __future__ import annotations
 
-from typing import Any
+import contextlib
+from typing import Any, Protocol
 
 import zenoh
 from pydantic import BaseModel
 
 from schemas import keys
-from schemas.messages import ActionErrorCode, ActionReply, ActionRequest, RegistryReply
+from schemas.messages import ActionErrorCode, ActionReply, ActionRequest, LockstepNote, RegistryReply
 from services.common.codec import DecodeError, decode, encode
 from services.common.errors import ActionFailed, ActionUnavailable
+
+
+class Stepper(Protocol):
+    """A node in lockstep: the step its requests belong to, and what their replies say was published."""
+
+    lockstep: bool
+    current_step_ns: int | None
+
+    def learn(self, counts: dict[str, int]) -> None:
+        """Take the callee's published counts from a reply."""
+        ...
 
 
 class ServiceClient:
     """Requests actions and registries of the services of one robot."""
 
-    def __init__(self, session: zenoh.Session, *, robot: str = keys.DEFAULT_ROBOT, caller: str = "client") -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        *,
+        robot: str = keys.DEFAULT_ROBOT,
+        caller: str = "client",
+        stepper: Stepper | None = None,
+    ) -> None:
+        """``stepper``: the calling node, whose requests then take part in lockstep (``Node.client``)."""
         self.session, self.robot, self.caller = session, robot, caller
+        self.stepper = stepper
 
     def _first_reply(self, selector: str, payload: bytes | None, timeout_s: float) -> tuple[bytes, bool]:
+        stepper = self.stepper
+        note = None
+        if stepper is not None and stepper.lockstep and stepper.current_step_ns is not None:
+            note = encode(LockstepNote(step_ns=stepper.current_step_ns))
         replies = self.session.get(
-            selector, payload=payload, timeout=timeout_s, encoding=zenoh.Encoding.APPLICATION_JSON if payload else None
+            selector,
+            payload=payload,
+            timeout=timeout_s,
+            encoding=zenoh.Encoding.APPLICATION_JSON if payload else None,
+            attachment=note,
         )
         for reply in replies:
             if reply.ok is not None:
+                if stepper is not None and reply.ok.attachment is not None:
+                    with contextlib.suppress(DecodeError):  # not a lockstep reply: nothing to learn
+                        stepper.learn(decode(reply.ok.attachment.to_bytes(), LockstepNote).published)
                 return reply.ok.payload.to_bytes(), True
             if reply.err is not None:
                 return reply.err.payload.to_bytes(), False

@@ -118,6 +118,12 @@ class TimerSet:
     clock: Clock
     timers: list[_Timer] = field(default_factory=list)
     errors: int = 0
+    waiting_until_ns: int = -1
+    """The deadline the thread sleeps towards; -1 while a callback runs (lockstep asks ``caught_up``)."""
+
+    def caught_up(self) -> bool:
+        """Whether every timer due by the clock's present time has fired and its callback returned."""
+        return self.waiting_until_ns > self.clock.now_ns()
 
     def add(self, period_s: float, callback: Callable[[int], None], *, name: str) -> None:
         """Call ``callback(now_ns)`` every ``period_s`` of clock time."""
@@ -132,8 +138,10 @@ class TimerSet:
             timer.next_ns = start + timer.period_ns
         while not stop.is_set() and self.timers:
             due = min(self.timers, key=lambda t: t.next_ns)
+            self.waiting_until_ns = due.next_ns
             if not self.clock.wait_until(due.next_ns, stop):
                 return
+            self.waiting_until_ns = -1
             now = self.clock.now_ns()
             try:
                 due.callback(now)
@@ -145,4 +153,5 @@ class TimerSet:
                 missed = (now - due.next_ns) // due.period_ns + 1
                 due.overruns += missed
                 due.next_ns += missed * due.period_ns
+        self.waiting_until_ns = 2**63 - 1
         stop.wait()

@@ -38,12 +38,16 @@ from schemas.messages import (
     ConditionEvent,
     Health,
     HealthStatus,
+    LockstepNote,
     RegistryEntry,
     RegistryReply,
+    StepDone,
 )
+from services.common.client import ServiceClient
 from services.common.clock import NS_PER_S, Clock, SimClock, TimerSet, WallClock
 from services.common.codec import Counters, DecodeError, decode, encode
 from services.common.errors import ActionError
+from services.common.lockstep import Inbox, KeyFilter, StepStats, merge_counts, settle, wait_for
 from services.common.session import open_session
 from services.common.settings import CommonSettings
 from services.common.systemd import Notifier
@@ -56,6 +60,13 @@ P = TypeVar("P", bound=BaseModel)
 VERSION = "0.1.0"
 _ZENOH_ENCODING = {Encoding.JSON: zenoh.Encoding.APPLICATION_JSON, Encoding.JPEG: zenoh.Encoding.IMAGE_JPEG}
 
+
+UNCOUNTED = frozenset({keys.SIM_CLOCK.template, keys.STEP_DONE.template, keys.HEALTH.template})
+"""Keys lockstep does not wait for: its own bookkeeping, and health (on the wall clock)."""
+
+FIRST_STEPS = 10
+"""Lockstep steps that only take stock: what was sent before a node subscribed never comes, so these give up
+at once (before the start is pressed at 1 s, nothing depends on it)."""
 
 RESTART_STEP_S = 5.0
 """A sensor stamp this far behind the last one is the publisher's clock restarting, not a late message."""
@@ -103,6 +114,7 @@ class Publisher(Generic[M]):
             raise TypeError(f"{self.key} carries JPEG frames: use put_frame")
         self._pub.put(encode(message))
         self._node.counters.add(f"out.{self.spec.template}")
+        self._node.sent(self)
 
     def put_frame(self, header: M, jpeg: bytes) -> None:
         """Publish a JPEG payload with ``header`` in the attachment (camera keys)."""
@@ -111,6 +123,7 @@ class Publisher(Generic[M]):
         self._next_header(header)
         self._pub.put(jpeg, attachment=encode(header))
         self._node.counters.add(f"out.{self.spec.template}")
+        self._node.sent(self)
 
     def undeclare(self) -> None:
         """Release the publisher."""
@@ -194,6 +207,7 @@ class Node:
         self._condition_publishers: list[ConditionPublisher] = []
         self._order_lock = threading.Lock()
         self._publishes: set[str] = set()
+        self._uncounted: set[str] = set()
         self._subscribes: set[str] = set()
         self._last_warning: dict[str, float] = {}
         self._last_error: str | None = None
@@ -202,6 +216,25 @@ class Node:
         self._threads: list[threading.Thread] = []
         self._workers: list[tuple[str, Callable[[threading.Event], None]]] = []
         self._header_seq = 0
+        # lockstep (services/common/lockstep.py): off until a lockstep clock arrives (or the simulator sets it)
+        self.lockstep = settings.clock.lockstep and settings.clock.source == "sim"
+        self.inbox = Inbox()
+        self.subscribed = KeyFilter()
+        self.step_stats = StepStats()
+        self.step_timeout_s = 5.0
+        """Longest wait for the messages of a step before giving up on them (counted)."""
+        self.current_step_ns: int | None = None
+        """The lockstep step being processed (what this node's action requests carry)."""
+        self.completed_ns = -1
+        self._completed = threading.Condition()
+        self._sent_lock = threading.Lock()
+        self._sent: dict[str, int] = {}
+        self._learned: dict[str, int] = {}
+        self._step_lock = threading.RLock()
+        self._steps: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._idle_probes: list[Callable[[], bool]] = []
+        self._actions_running = 0
+        self._step_done: Publisher[StepDone] | None = None
         self.systemd = Notifier()
         self._health = self.publisher(keys.HEALTH, service=name)
         self._declared.append(
@@ -209,7 +242,8 @@ class Node:
         )
         self._token: zenoh.LivelinessToken | None = None
         if isinstance(self.clock, SimClock):
-            self.subscribe(keys.SIM_CLOCK, self._advance_sim)
+            self.subscribe(keys.SIM_CLOCK, self._advance_sim, immediate=True)
+            self._step_done = self.publisher(keys.STEP_DONE, service=name)
         self._health_timers.add(settings.health_period_s, self._publish_health, name="health")
 
     # ------------------------------------------------------------------ context
@@ -253,10 +287,19 @@ class Node:
         publisher: Publisher[Any] = Publisher(self, spec, self.key(spec, **parts))
         self._declared.append(publisher)
         self._publishes.add(publisher.key)
+        if spec.template in UNCOUNTED:
+            self._uncounted.add(publisher.key)
         return publisher
 
     def subscribe(
-        self, spec: KeySpec, callback: Callable[[Any], None], *, in_order: bool = False, **parts: str
+        self,
+        spec: KeySpec,
+        callback: Callable[[Any], None],
+        *,
+        in_order: bool = False,
+        immediate: bool = False,
+        settle_after: bool = False,
+        **parts: str,
     ) -> None:
         """Subscribe to ``spec`` and call ``callback`` with each valid message.
 
@@ -268,6 +311,9 @@ class Node:
         before the last one accepted is refused the same way (a filter fed an
         older measurement would step back in time); a stamp more than
         ``RESTART_STEP_S`` back is the publisher's clock restarting, and accepted.
+        In lockstep a message is held for the next step unless ``immediate``; ``settle_after``: once it is
+        handed over, the step waits until the node is idle before handing over the next one (a callback whose
+        worker reads state that later messages of the same step change).
         """
         if spec.kind is not keys.KeyKind.TOPIC or spec.model is None:
             raise ValueError(f"{spec.template} is not a topic with a model")
@@ -283,7 +329,35 @@ class Node:
             last_stamp[key] = stamp
             return False
 
+        counted = spec.template not in UNCOUNTED
+
         def on_sample(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            deliver: Callable[[], None] | None = None
+            order = (0, key, 0)
+            try:
+                deliver, order = accept(sample, key)
+            finally:
+                hold = self.lockstep and not immediate
+                if counted:
+                    self.inbox.arrived(key, deliver, order, hold=hold)
+            if deliver is not None and not hold:
+                deliver()
+
+        def deliver_to(message: Any, key: str) -> Callable[[], None]:
+            def call() -> None:
+                try:
+                    callback(message)
+                except Exception as error:
+                    self.counters.add("errors.callback")
+                    self._last_error = f"callback on {spec.template}: {error!r}"
+                    log.exception("callback for %s failed", key)
+                if settle_after and self.lockstep and self.current_step_ns is not None:
+                    self._wait_idle(self.current_step_ns)
+
+            return call
+
+        def accept(sample: zenoh.Sample, key: str) -> tuple[Callable[[], None] | None, tuple[int, str, int]]:
             self.counters.add(counter_in)
             try:
                 if spec.encoding is Encoding.JPEG:
@@ -295,27 +369,24 @@ class Node:
             except DecodeError as error:
                 self.counters.add(counter_rej)
                 self._warn_rejected(spec.template, str(error))
-                return
+                return None, (0, key, 0)
+            stamped: Any = message.header if isinstance(message, Frame) else message
+            header = getattr(stamped, "header", None)
+            stamp: int = header.stamp_ns if header is not None else 0
             if in_order:
-                key = str(sample.key_expr)
-                stamped: Any = message.header if isinstance(message, Frame) else message
-                stamp: int = stamped.header.stamp_ns
                 with self._order_lock:
                     stale = out_of_order(key, stamp)
                 if stale:
                     self.counters.add(counter_rej)
                     self.counters.add(f"out_of_order.{spec.template}")
                     self._warn_rejected(spec.template, f"stamp {stamp} is older than the last one accepted")
-                    return
-            try:
-                callback(message)
-            except Exception as error:
-                self.counters.add("errors.callback")
-                self._last_error = f"callback on {spec.template}: {error!r}"
-                log.exception("callback for %s failed", str(sample.key_expr))
+                    return None, (stamp, key, 0)
+            return deliver_to(message, key), (stamp, key, header.seq if header is not None else 0)
 
         self._declared.append(self.session.declare_subscriber(expression, on_sample))
         self._subscribes.add(expression)
+        if counted:
+            self.subscribed.add(expression)
 
     def watch(self, expression: str, callback: Callable[[zenoh.Sample], None]) -> None:
         """Follow the liveliness tokens on ``expression`` (PUT when one appears, DELETE when it goes)."""
@@ -323,7 +394,88 @@ class Node:
 
     def _advance_sim(self, message: Any) -> None:
         assert isinstance(self.clock, SimClock)
-        self.clock.advance(message.sim_time_ns)
+        if message.lockstep:
+            self.lockstep = True
+            self._steps.put(message)
+        else:
+            self.clock.advance(message.sim_time_ns)
+
+    # ------------------------------------------------------------------ lockstep (services/common/lockstep.py)
+
+    def sent(self, publisher: Publisher[Any]) -> None:
+        """Count a message ``publisher`` sent (what lockstep peers wait for)."""
+        if publisher.spec.template in UNCOUNTED:
+            return
+        with self._sent_lock:
+            self._sent[publisher.key] = self._sent.get(publisher.key, 0) + 1
+
+    def published_counts(self) -> dict[str, int]:
+        """Messages sent per concrete key, with what the replies of this node's action requests reported."""
+        with self._sent_lock:
+            counts = dict.fromkeys(self._publishes - self._uncounted, 0)  # declared keys, even before a message
+            merge_counts(counts, self._learned)
+            merge_counts(counts, self._sent)
+        return counts
+
+    def learn(self, counts: dict[str, int]) -> None:
+        """Counts another service reported in an action reply (published before this node's step ends)."""
+        with self._sent_lock:
+            merge_counts(self._learned, counts)
+
+    def idle_when(self, probe: Callable[[], bool]) -> None:
+        """Declare a worker's idleness: lockstep ends a step only when every probe says idle."""
+        self._idle_probes.append(probe)
+
+    def idle(self) -> bool:
+        """Whether this node has finished all the work it has been handed (lockstep)."""
+        return self._actions_running == 0 and self.timers.caught_up() and all(probe() for probe in self._idle_probes)
+
+    def _stepper(self) -> None:
+        """The lockstep thread: one clock message, one step (see services/common/lockstep.py)."""
+        assert isinstance(self.clock, SimClock) and self._step_done is not None
+        while not self.stop_event.is_set():
+            try:
+                clock = self._steps.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            t = clock.sim_time_ns
+            first = self.step_stats.steps < FIRST_STEPS
+            self.current_step_ns = t
+            # the first step only takes stock: what was sent before this node subscribed never comes
+            settle(self.inbox, clock.published, self.subscribed, timeout_s=0.2 if first else self.step_timeout_s,
+                   stop=self.stop_event, stats=self.step_stats, what=f"step {t / NS_PER_S:.2f} s",
+                   quiet=first)  # fmt: skip
+            with self._step_lock:
+                for deliver in self.inbox.take(clock.published):
+                    deliver()
+            self._wait_idle(t)
+            with self._step_lock:
+                self.clock.advance(t)
+            self._wait_idle(t)
+            with self._completed:
+                self.completed_ns = t
+                self._completed.notify_all()
+            self.step_stats.steps += 1
+            self._step_done.put(
+                StepDone(header=self.header(), service=self.name, sim_time_ns=t, published=self.published_counts())
+            )
+
+    def _wait_idle(self, t: int) -> None:
+        done = wait_for(self.idle, timeout_s=self.step_timeout_s, stop=self.stop_event)
+        if not done and not self.stop_event.is_set():
+            self.step_stats.timeouts += 1
+            log.warning("lockstep step %.2f s: still busy after %g s; going on", t / NS_PER_S, self.step_timeout_s)
+
+    def _wait_for_step(self, step_ns: int) -> None:
+        """An action requested in step ``step_ns`` runs once this node has finished that step."""
+        with self._completed:
+            self._completed.wait_for(
+                lambda: self.completed_ns >= step_ns or self.stop_event.is_set(), timeout=self.step_timeout_s
+            )
+
+    def client(self, caller: str | None = None) -> ServiceClient:
+        """A client for other services' actions whose requests take part in lockstep."""
+        return ServiceClient(self.session, robot=self.robot, caller=caller or self.name, stepper=self)
 
     # ------------------------------------------------------------------ actions and conditions
 
@@ -404,18 +556,38 @@ class Node:
 
     def _reply(self, query: zenoh.Query, reply: ActionReply) -> None:
         payload = encode(reply)
-        if reply.ok:
-            query.reply(query.key_expr, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
+        note = encode(LockstepNote(published=self.published_counts())) if self.lockstep else None
+        if reply.ok or note is not None:
+            # in lockstep a failure too goes as a reply (``ok`` false inside): an error reply has no attachment
+            query.reply(query.key_expr, payload, encoding=zenoh.Encoding.APPLICATION_JSON, attachment=note)
         else:
             query.reply_err(payload, encoding=zenoh.Encoding.APPLICATION_JSON)
+
+    def _step_of(self, query: zenoh.Query) -> int | None:
+        if query.attachment is None:
+            return None
+        try:
+            return decode(query.attachment.to_bytes(), LockstepNote).step_ns
+        except DecodeError:
+            self.counters.add("rejected.action_attachment")
+            return None
 
     def _serve_actions(self) -> None:
         while True:
             query = self._action_queue.get()
             if query is None:
                 return
+            step_ns = self._step_of(query)
+            if self.lockstep and step_ns is not None:
+                self._wait_for_step(step_ns)
             try:
-                self._reply(query, self._run_action(query))
+                with self._step_lock:
+                    self._actions_running += 1
+                    try:
+                        reply = self._run_action(query)
+                    finally:
+                        self._actions_running -= 1
+                self._reply(query, reply)
             except Exception:
                 self.counters.add("errors.action_reply")
                 log.exception("could not reply to %s", str(query.key_expr))
@@ -456,6 +628,10 @@ class Node:
         counters = self.counters.snapshot()
         counters["timer_overruns"] = sum(t.overruns for t in self.timers.timers)
         counters["timer_errors"] = self.timers.errors
+        if self.lockstep:
+            stats = self.step_stats
+            counters.update({"lockstep.steps": stats.steps, "lockstep.timeouts": stats.timeouts,
+                             "lockstep.waited_ms": round(stats.waited_s * 1000)})  # fmt: skip
         self._health.put(
             Health(
                 header=self.header(),
@@ -466,8 +642,9 @@ class Node:
                 last_error=self._last_error[:1024] if self._last_error else None,
             )
         )
-        for condition in self._condition_publishers:
-            condition.refresh()
+        if not self.lockstep:  # in lockstep every subscriber was there from the first step, and the time is sim time
+            for condition in self._condition_publishers:
+                condition.refresh()
 
     def every(self, period_s: float, callback: Callable[[int], None], *, name: str) -> None:
         """Call ``callback(now_ns)`` every ``period_s`` of the node's clock (sim time in simulation)."""
@@ -520,6 +697,8 @@ class Node:
             timers = self._health_timers if isinstance(self.clock, SimClock) else self.timers
             timers.add(self.systemd.watchdog_period_s, self._watchdog_ping, name="systemd-watchdog")
         self._start_thread(self._serve_actions, "actions")
+        if isinstance(self.clock, SimClock):
+            self._start_thread(self._stepper, "lockstep")
         self._start_thread(lambda: self._health_timers.run(self.stop_event), "health")
         for name, target in self._workers:
             self._start_thread(self._guarded(name, target), name)

@@ -89,6 +89,10 @@ class ClockSettings(Section):
     """Which time the service lives in."""
 
     source: Literal["wall", "sim"] = Field(default="wall", description="wall on the robot, sim to follow sim/clock.")
+    lockstep: bool = Field(
+        default=False,
+        description="With sim: hold every message for the simulator's lockstep steps from the start (magellan sim).",
+    )
 
 
 class LogSettings(Section):

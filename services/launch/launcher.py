@@ -34,6 +34,9 @@ from services.common.session import open_session
 from services.common.settings import ZenohMode, ZenohSettings
 from services.launch.profile import ROOT, Profile, ServiceSpec, expand
 
+DEFAULT_VARIABLES = {"lockstep": "false"}
+"""Profile variables a caller may leave out."""
+
 COLOURS = ("cyan", "magenta", "green", "yellow", "blue", "red", "bright_cyan", "bright_magenta")
 
 
@@ -81,7 +84,7 @@ class Launcher:
         """``listen`` and ``mode``: the meeting point (default a peer on a free loopback port; a router on a
         routable address where services run on several hosts or network namespaces)."""
         self.profile, self.run_dir = profile, run_dir
-        self.variables = {"run_dir": str(run_dir.resolve()), **variables, **_ports(profile)}
+        self.variables = {"run_dir": str(run_dir.resolve()), **DEFAULT_VARIABLES, **variables, **_ports(profile)}
         self.robot = robot
         self.echo = echo
         run_dir.mkdir(parents=True, exist_ok=True)

@@ -108,12 +108,16 @@ def run(
     robot: str = "bruce",
     launcher_options: dict[str, Any] | None = None,
     during: Callable[[Launcher, Progress], None] | None = None,
+    lockstep: bool = False,
 ) -> Result:
     """One simulated run; the referee's result. ``launcher_options`` go to the ``Launcher`` (its meeting point);
-    ``during`` is called with the launcher and the progress every 0.2 s of the run (fault injection)."""
+    ``during`` is called with the launcher and the progress every 0.2 s of the run (fault injection).
+    ``lockstep``: the simulator steps only when every service has consumed the step and presses start itself,
+    so the same course and seed give the same run (``speed`` then caps the pace; 0 is as fast as it goes)."""
     course_model, _map = load_course(course)
     spec, _path = load_profile(profile) if not isinstance(profile, Profile) else (profile, None)
-    variables = {"course": str(course.resolve()), "speed": f"{speed:g}", "seed": str(seed)}
+    variables = {"course": str(course.resolve()), "speed": f"{speed:g}", "seed": str(seed),
+                 "lockstep": "true" if lockstep else "false"}  # fmt: skip
     started = time.monotonic()
     launcher = Launcher(spec, variables, run_dir, robot=robot, echo=echo, **(launcher_options or {}))
     progress = Progress()
@@ -130,7 +134,8 @@ def run(
         while progress.state == "-" and time.monotonic() < deadline:
             launcher.supervise()
             time.sleep(0.1)
-        launcher.client.call("simulator", "press", {"button": "start"}, timeout_s=5.0)
+        if not lockstep:  # in lockstep the simulator presses start at a set simulated time
+            launcher.client.call("simulator", "press", {"button": "start"}, timeout_s=5.0)
         while True:
             launcher.supervise()
             if on_progress:

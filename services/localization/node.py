@@ -89,14 +89,17 @@ class Localization:
                 kind, message = self.inbox.get(timeout=0.1)
             except queue.Empty:
                 continue
-            with self.lock:
-                self.fuse(kind, message)
-                t = self.estimator.t_s
-            # the pose goes out on the estimate's own time: every 1/publish_hz of fused sensor time, so the rate
-            # is the same at any simulation speed and under any load (no timer that can fall behind)
-            if t is not None and t - self.last_publish_s >= self.period_s - 1e-4:
-                self.last_publish_s = t
-                self.publish(0)
+            try:
+                with self.lock:
+                    self.fuse(kind, message)
+                    t = self.estimator.t_s
+                # the pose goes out on the estimate's own time: every 1/publish_hz of fused sensor time, so the
+                # rate is the same at any simulation speed and under any load (no timer that can fall behind)
+                if t is not None and t - self.last_publish_s >= self.period_s - 1e-4:
+                    self.last_publish_s = t
+                    self.publish(0)
+            finally:
+                self.inbox.task_done()
 
     def fuse(self, kind: str, message: Any) -> None:
         t = message.header.stamp_ns / 1e9
@@ -211,6 +214,7 @@ def build(node: Node, settings: LocalizationSettings) -> None:
     node.serve("select_filter", service.select_filter)
     node.every(1.0, service.publish_conditions, name="conditions")
     node.worker(service.loop, name="fusion")
+    node.idle_when(lambda: service.inbox.unfinished_tasks == 0)
     origin = service.origin
     where = "unset (set_origin)" if origin is None else f"{origin.latitude_deg:.6f}, {origin.longitude_deg:.6f}"
     log.info("filter %s, origin %s", table.filter.value, where)

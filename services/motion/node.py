@@ -21,7 +21,6 @@ from pydantic import JsonValue
 from schemas import keys
 from schemas.catalog import BackUp, SetSpeed, Speed
 from schemas.messages import Bumper, EStop, PoseWithCovariance, Route, SonarScan, TargetTrack, WheelSpeedCommand
-from services.common.client import ServiceClient
 from services.common.errors import ActionError, ActionFailed, ActionUnavailable
 from services.common.node import Node
 from services.common.service import service_main
@@ -208,7 +207,7 @@ class Motion:
 
     def reporter(self, stop: threading.Event) -> None:
         """Tell the planner of the obstacles the DVZ met (off the control loop: a replan takes time)."""
-        client = ServiceClient(self.node.session, robot=self.node.robot, caller=NAME)
+        client = self.node.client(NAME)
         while not stop.is_set():
             try:
                 x, y = self.reports.get(timeout=0.2)
@@ -220,6 +219,8 @@ class Motion:
             except (ActionFailed, ActionUnavailable) as error:
                 self.node.counters.add("obstacle_reports_failed")
                 log.warning("could not report the obstacle at (%.1f, %.1f): %s", x, y, error)
+            finally:
+                self.reports.task_done()
 
     # ------------------------------------------------------------------ actions
 
@@ -285,6 +286,7 @@ def build(node: Node, settings: MotionSettings) -> None:
     motion.conditions["obstacle_cleared"].publish(True)
     node.every(1.0 / settings.motion.rate_hz, motion.tick, name="control")
     node.worker(motion.reporter, name="obstacle_reports")
+    node.idle_when(lambda: motion.reports.unfinished_tasks == 0)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -65,7 +65,7 @@ class Orchestrator:
     def __init__(self, node: Node, settings: OrchestratorSettings, spec: FsmSpec, library: Library) -> None:
         self.node, self.settings, self.spec = node, settings, spec
         self.machine = Machine(spec, library.thresholds, condition_defaults())
-        self.client = ServiceClient(node.session, robot=node.robot, caller=NAME)
+        self.client = node.client(NAME)
         self.events: queue.Queue[tuple[str, Any]] = queue.Queue()
         self.state_pub = node.publisher(keys.FSM_STATE)
         self.transition_pub = node.publisher(keys.FSM_TRANSITION)
@@ -194,10 +194,13 @@ class Orchestrator:
                 kind, value = self.events.get_nowait()
             except queue.Empty:
                 break
-            if kind == "condition":
-                self._condition(value)
-            else:
-                keep.append((kind, value))
+            try:
+                if kind == "condition":
+                    self._condition(value)
+                else:
+                    keep.append((kind, value))
+            finally:
+                self.events.task_done()
         for item in keep:
             self.events.put(item)
 
@@ -252,48 +255,61 @@ class Orchestrator:
             self.apply(self.machine.restore(saved[0], saved[1], now_s=self.now_s()))
             self.stopped_for_module = True
             self.events.put(("auto_resume", "restart"))
-        next_tick = time.monotonic()
         while not stop.is_set():
             try:
-                kind, value = self.events.get(timeout=0.05)
+                kind, value = self.events.get(timeout=0.2)
             except queue.Empty:
-                kind, value = "tick", None
-            now = self.now_s()
-            if kind == "condition":
-                self._condition(value)
-            elif kind == "buttons":
-                self.apply(self.machine.buttons_pressed(start=value.start, stop=value.stop, now_s=now))
-            elif kind == "safe_stop":
-                if self.machine.state != SAFE_STOP:
-                    self.stopped_for_module = value.startswith("lost the ")
-                self.apply(self.machine.safe_stop(value, now_s=now))
-            elif kind == "auto_resume":
-                back = self.machine.state == SAFE_STOP and self.stopped_for_module and not self.lost
-                silent = self._silent() if back else set()
-                if silent:
-                    back = False  # a late copy of a dead module's token, not the module: it does not answer
-                    self.lost |= silent
-                if back:
-                    log.info("every module is back (%s last): resuming", value)
-                    self.stopped_for_module = False
-                    self.apply(self.machine.resume(None, now_s=now))
-            elif kind == "stop_motion":
-                try:
-                    self.client.call("motion", "stop", timeout_s=self.settings.orchestrator.action_timeout_s)
-                except (ActionFailed, ActionUnavailable) as error:
-                    log.warning("could not stop motion: %s", error)
-            elif kind == "action":
-                self.run_action(value)
-            elif kind == "resume":
-                state, done = value
-                try:
-                    self.apply(self.machine.resume(state, now_s=now))
-                    done.put(None)
-                except ValueError as error:
-                    done.put(error)
-            if time.monotonic() >= next_tick:
-                next_tick = time.monotonic() + self.settings.orchestrator.tick_period_s
-                self.apply(self.machine.tick(now))
+                continue
+            try:
+                self._handle(kind, value)
+            finally:
+                self.events.task_done()
+
+    def tick(self, _now_ns: int) -> None:
+        """The machine's timers advance on the node's clock (simulated time in simulation)."""
+        self.events.put(("tick", None))
+
+    def idle(self) -> bool:
+        """Every event handed to the machine has been handled (lockstep)."""
+        return self.events.unfinished_tasks == 0
+
+    def _handle(self, kind: str, value: Any) -> None:
+        """One event: a condition, a button, a safe stop or resume, an action to run, a timer tick."""
+        now = self.now_s()
+        if kind == "tick":
+            self.apply(self.machine.tick(now))
+        elif kind == "condition":
+            self._condition(value)
+        elif kind == "buttons":
+            self.apply(self.machine.buttons_pressed(start=value.start, stop=value.stop, now_s=now))
+        elif kind == "safe_stop":
+            if self.machine.state != SAFE_STOP:
+                self.stopped_for_module = value.startswith("lost the ")
+            self.apply(self.machine.safe_stop(value, now_s=now))
+        elif kind == "auto_resume":
+            back = self.machine.state == SAFE_STOP and self.stopped_for_module and not self.lost
+            silent = self._silent() if back else set()
+            if silent:
+                back = False  # a late copy of a dead module's token, not the module: it does not answer
+                self.lost |= silent
+            if back:
+                log.info("every module is back (%s last): resuming", value)
+                self.stopped_for_module = False
+                self.apply(self.machine.resume(None, now_s=now))
+        elif kind == "stop_motion":
+            try:
+                self.client.call("motion", "stop", timeout_s=self.settings.orchestrator.action_timeout_s)
+            except (ActionFailed, ActionUnavailable) as error:
+                log.warning("could not stop motion: %s", error)
+        elif kind == "action":
+            self.run_action(value)
+        elif kind == "resume":
+            state, done = value
+            try:
+                self.apply(self.machine.resume(state, now_s=now))
+                done.put(None)
+            except ValueError as error:
+                done.put(error)
 
 
 def _forward(orchestrator: Orchestrator, service: str) -> Callable[[ConditionEvent], None]:
@@ -340,6 +356,8 @@ def build(node: Node, settings: OrchestratorSettings) -> None:
     orchestrator.alive |= set(spec.services)
     node.session.liveliness().declare_subscriber(keys.ALIVE.pattern(robot=node.robot), orchestrator.on_liveliness)
     node.every(1.0, lambda _now: orchestrator.publish_state(), name="state")
+    node.every(table.tick_period_s, orchestrator.tick, name="tick")
+    node.idle_when(orchestrator.idle)
 
     def resume(params: ResumeParams) -> dict[str, JsonValue]:
         if orchestrator.machine.state != SAFE_STOP:

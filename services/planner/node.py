@@ -115,8 +115,9 @@ class Planner:
 
             def leg(a: Point, b: Point) -> float | None:
                 try:
-                    return plan(self.costmap, a, b, planner=self.table.planner, time_limit_s=self.table.time_limit_s,
-                                attempts=2).length_m  # fmt: skip
+                    table = self.table
+                    return plan(self.costmap, a, b, planner=table.planner, time_limit_s=table.time_limit_s,
+                                attempts=2, seed=table.seed, iterations=table.iterations).length_m  # fmt: skip
                 except PlanFailure:
                     return None
 
@@ -138,7 +139,7 @@ class Planner:
         start = self.start_point()
         try:
             result = plan(self.costmap, start, goal, planner=self.table.planner, time_limit_s=self.table.time_limit_s,
-                          attempts=self.table.attempts, seed=self.table.seed,
+                          attempts=self.table.attempts, seed=self.table.seed, iterations=self.table.iterations,
                           start_tolerance_m=self.table.start_tolerance_m)  # fmt: skip
         except PlanFailure as error:
             self.no_route.publish(True, detail=f"{error.code}: {error}"[:512])

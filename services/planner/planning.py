@@ -14,7 +14,10 @@ One call plans one leg, start to goal, in the ENU plane:
 3. A straight line that is free is the route (the optimum, no sampling).
 4. Otherwise the named OMPL planner (``rrt``, ``rrtconnect``, ``rrtstar``,
    ``informed_rrtstar``) runs with a Python validity checker on the
-   configuration space, ``attempts`` times within the time limit (a single
+   configuration space, ``attempts`` times, each within ``iterations``
+   samples (a deterministic budget: with a seed, the same map and ends give
+   the same route on any machine) and the wall-clock time limit (a safety
+   net that should never be what stops it; a single
    RRT run often goes round an obstacle the long way: the shortest of a few
    is kept), each simplified by OMPL's path simplifier (vertex reduction and
    partial shortcuts) and string-pulled; then a final pass of ours on the
@@ -88,6 +91,10 @@ class Plan:
     @property
     def length_m(self) -> float:
         return path_length(self.waypoints)
+
+
+DEFAULT_ITERATIONS = 20_000
+"""Samples one attempt may draw before it gives up (the planner's deterministic budget)."""
 
 
 def path_length(points: list[Point]) -> float:
@@ -177,6 +184,7 @@ def plan(
     seed: int | None = None,
     attempts: int = 6,
     start_tolerance_m: float = 0.0,
+    iterations: int = DEFAULT_ITERATIONS,
 ) -> Plan:
     """Plan from ``start`` to ``goal`` (ENU, m); a ``PlanFailure`` subclass if it cannot."""
     if planner not in PLANNERS:
@@ -189,7 +197,7 @@ def plan(
         return Plan([start, goal], planner, 0.0, 0.0, path_length([start, goal]))
     if seed is not None:
         _seed_once(seed)
-    return _ompl(costmap, start, goal, planner, time_limit_s, keep_tree, attempts)
+    return _ompl(costmap, start, goal, planner, time_limit_s, keep_tree, attempts, iterations)
 
 
 class _SegmentValidator(ob.MotionValidator):  # type: ignore[misc]
@@ -214,8 +222,26 @@ def _seed_once(seed: int) -> None:
         _SEEDED.append(seed)
 
 
+def _budget(iterations: int, deadline: float) -> ob.PlannerTerminationCondition:
+    """Stop after ``iterations`` checks (one per planner iteration) or at the wall-clock ``deadline``."""
+    count = [0]
+
+    def done() -> bool:
+        count[0] += 1
+        return count[0] > iterations or time.perf_counter() > deadline
+
+    return ob.PlannerTerminationCondition(done)
+
+
 def _ompl(
-    costmap: CostMap, start: Point, goal: Point, planner: str, time_limit_s: float, keep_tree: bool, attempts: int
+    costmap: CostMap,
+    start: Point,
+    goal: Point,
+    planner: str,
+    time_limit_s: float,
+    keep_tree: bool,
+    attempts: int,
+    iterations: int,
 ) -> Plan:
     x0, x1, y0, y1 = costmap.geomap.extent_enu()
     space = ob.RealVectorStateSpace(2)
@@ -245,13 +271,12 @@ def _ompl(
     tree: list[tuple[Point, Point]] = []
     solve_s = simplify_s_used = 0.0
     deadline = time.perf_counter() + time_limit_s
-    for attempt in range(attempts):
-        remaining = deadline - time.perf_counter()
-        if remaining <= 0.0 or (attempt and best is not None and remaining < 0.2 * time_limit_s):
+    for _attempt in range(attempts):
+        if time.perf_counter() > deadline:
             break
         setup.clear()
         began = time.perf_counter()
-        setup.solve(remaining)
+        setup.solve(_budget(iterations, deadline))
         solve_s += time.perf_counter() - began
         if not setup.haveExactSolutionPath():
             continue
@@ -267,7 +292,7 @@ def _ompl(
             if keep_tree:
                 tree = _tree(setup, info)
     if best is None:
-        raise Timeout(f"{planner} found no exact path within {time_limit_s:g} s")
+        raise Timeout(f"{planner} found no exact path within {iterations} samples x {attempts} or {time_limit_s:g} s")
     began = time.perf_counter()
     waypoints = tighten(costmap, best)
     simplify_s_used += time.perf_counter() - began

@@ -26,7 +26,12 @@ class PlannerTable(Section):
         default=3.0, ge=0.0, le=20.0, description="The robot's pose may move this far out of an obstacle to plan."
     )
     planner: str = Field(default="rrt", pattern="^(" + "|".join(PLANNERS) + ")$", description="OMPL planner.")
-    time_limit_s: float = Field(default=1.0, gt=0.0, le=60.0, description="Time limit of one plan, s.")
+    time_limit_s: float = Field(
+        default=5.0, gt=0.0, le=60.0, description="Wall-clock safety limit of one plan (the budget is iterations), s."
+    )
+    iterations: int = Field(
+        default=20_000, ge=100, le=10_000_000, description="Samples one attempt may draw: a deterministic budget."
+    )
     attempts: int = Field(default=6, ge=1, le=50, description="Planner runs per plan; the shortest is kept.")
     cruise_mps: float = Field(default=1.0, gt=0.0, le=5.0, description="Speed for the cone order's time model.")
     approach_s: float = Field(default=20.0, ge=0.0, le=600.0, description="Time per cone: approach, touch, back off.")

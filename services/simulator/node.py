@@ -18,15 +18,21 @@ from typing import Any
 from pydantic import BaseModel, JsonValue
 
 from schemas import keys
+from schemas.base import Header
 from schemas.catalog import Press
+from schemas.messages import Clock, StepDone
 from services.common.errors import ActionError
 from services.common.geomap import load_course
-from services.common.node import Node
+from services.common.lockstep import merge_counts, settle
+from services.common.node import FIRST_STEPS, Node
 from services.common.service import Flag, service_main
 from services.simulator.core import Simulation
 from services.simulator.settings import SimulatorSettings
 
 NAME = "simulator"
+LOCKSTEP_START_S = 1.0
+"""In lockstep the simulator presses start itself, at this simulated time unless told another: a run repeats
+only if its start does."""
 log = logging.getLogger(__name__)
 PUBLISHED = (
     keys.GPS,
@@ -43,7 +49,7 @@ PUBLISHED = (
 
 
 class SimulatorRunner:
-    """Owns the simulation and paces it against the wall clock."""
+    """Owns the simulation and paces it: against the wall clock, or in lockstep with the services."""
 
     def __init__(self, node: Node, sim: Simulation, speed: float) -> None:
         self.node, self.sim, self.speed = node, sim, speed
@@ -51,6 +57,10 @@ class SimulatorRunner:
         self.publishers = {spec.template: node.publisher(spec) for spec in PUBLISHED}
         self.paused = threading.Event()
         self.steps_per_wall_s = 0.0
+        self.pressed_start = False
+        self.acks: dict[str, StepDone] = {}
+        self.absent: set[str] = set()
+        self.acked = threading.Condition()
 
     def _drain(self) -> None:
         while True:
@@ -65,8 +75,29 @@ class SimulatorRunner:
             elif kind == "press":
                 self.sim.press(value)
 
+    def _step(self, *, with_clock: bool = True) -> None:
+        """One physics step and its messages (the start button pressed at its configured time)."""
+        table = self.sim.settings
+        press_at = table.press_start_at_s
+        if press_at is None and table.lockstep:
+            press_at = LOCKSTEP_START_S
+        if press_at is not None and not self.pressed_start and self.sim.t_s >= press_at:
+            self.pressed_start = True
+            self.sim.press("start")
+        for output in self.sim.step():
+            if output.spec is keys.SIM_CLOCK and not with_clock:
+                continue
+            publisher = self.publishers[output.spec.template]
+            if output.jpeg is not None:
+                publisher.put_frame(output.message, output.jpeg)
+            else:
+                publisher.put(output.message)
+
     def run(self, stop: threading.Event) -> None:
         """The simulation loop (the node's worker)."""
+        if self.sim.settings.lockstep:
+            self.run_lockstep(stop)
+            return
         wall0, sim0 = time.monotonic(), self.sim.t_s
         last_report, steps_at_report = wall0, 0
         while not stop.is_set():
@@ -75,12 +106,7 @@ class SimulatorRunner:
                 wall0, sim0 = time.monotonic(), self.sim.t_s
                 continue
             self._drain()
-            for output in self.sim.step():
-                publisher = self.publishers[output.spec.template]
-                if output.jpeg is not None:
-                    publisher.put_frame(output.message, output.jpeg)
-                else:
-                    publisher.put(output.message)
+            self._step()
             if self.speed > 0:
                 ahead = wall0 + (self.sim.t_s - sim0) / self.speed - time.monotonic()
                 if ahead > 0.001:
@@ -90,6 +116,83 @@ class SimulatorRunner:
                 rate = (self.sim.steps - steps_at_report) * self.sim.dt / (now - last_report)
                 log.info("sim time %.1f s, %.1fx real time", self.sim.t_s, rate)
                 last_report, steps_at_report = now, self.sim.steps
+
+    # ------------------------------------------------------------------ lockstep (services/common/lockstep.py)
+
+    def on_step_done(self, message: StepDone) -> None:
+        with self.acked:
+            self.acks[message.service] = message
+            if message.service in self.absent:
+                self.absent.discard(message.service)
+                log.info("lockstep: %s answers again", message.service)
+            self.acked.notify_all()
+
+    def _await_acks(self, participants: set[str], t_ns: int, stop: threading.Event) -> dict[str, int]:
+        """Wait until every participant has consumed step ``t_ns``; the counts they published by then."""
+        timeout_s = self.sim.settings.step_timeout_s
+
+        def waiting() -> set[str]:
+            return {s for s in participants - self.absent if s not in self.acks or self.acks[s].sim_time_ns < t_ns}
+
+        with self.acked:
+            deadline = time.monotonic() + timeout_s
+            while (late := waiting()) and not stop.is_set():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    log.warning("lockstep: no step_done from %s for %g s: left out until it answers",
+                                ", ".join(sorted(late)), timeout_s)  # fmt: skip
+                    self.node.counters.add("lockstep.left_out", len(late))
+                    self.absent |= late
+                    break
+                self.acked.wait(min(left, 0.5))
+            merged: dict[str, int] = {}
+            for ack in self.acks.values():
+                merge_counts(merged, ack.published)
+        return merged
+
+    def run_lockstep(self, stop: threading.Event) -> None:
+        """Step, publish the clock with everything published so far, wait for every participant, apply their
+        commands in a fixed order, and again: the same course and seed give the same run."""
+        table, node = self.sim.settings, self.node
+        node.lockstep = True  # commands are held for the step boundary
+        alive = node.client().alive(timeout_s=1.0)
+        participants = set(table.lockstep_services) & alive
+        log.info("lockstep with %s (%g s steps)", ", ".join(sorted(participants)) or "nobody", table.lockstep_period_s)
+        per_step = max(1, round(table.lockstep_period_s / self.sim.dt))
+        merged: dict[str, int] = {}
+        wall0, sim0 = time.monotonic(), self.sim.t_s
+        last_report, sim_at_report = wall0, self.sim.t_s
+        while not stop.is_set():
+            if self.paused.is_set():
+                stop.wait(0.05)
+                wall0, sim0 = time.monotonic(), self.sim.t_s
+                continue
+            first = node.step_stats.steps < FIRST_STEPS
+            settle(node.inbox, merged, node.subscribed, timeout_s=0.2 if first else 2.0, stop=stop,
+                   stats=node.step_stats, what=f"commands at {self.sim.t_s:.2f} s", quiet=first)  # fmt: skip
+            for deliver in node.inbox.take(merged):
+                deliver()
+            self._drain()
+            for _ in range(per_step):
+                self._step(with_clock=False)
+            published = dict(merged)
+            merge_counts(published, node.published_counts())
+            t_ns = self.sim.t_ns
+            self.publishers[keys.SIM_CLOCK.template].put(
+                Clock(header=Header(stamp_ns=t_ns), sim_time_ns=t_ns, speed=self.speed or 1000.0, lockstep=True,
+                      published=published)
+            )  # fmt: skip
+            merged = self._await_acks(participants, t_ns, stop)
+            node.step_stats.steps += 1
+            if self.speed > 0:
+                ahead = wall0 + (self.sim.t_s - sim0) / self.speed - time.monotonic()
+                if ahead > 0.001:
+                    stop.wait(ahead)
+            now = time.monotonic()
+            if now - last_report >= 5.0:
+                log.info("sim time %.1f s, %.1fx real time (lockstep)", self.sim.t_s,
+                         (self.sim.t_s - sim_at_report) / (now - last_report))  # fmt: skip
+                last_report, sim_at_report = now, self.sim.t_s
 
 
 def build(node: Node, settings: SimulatorSettings) -> None:
@@ -107,6 +210,7 @@ def build(node: Node, settings: SimulatorSettings) -> None:
     )
     node.subscribe(keys.WHEEL_SPEEDS, lambda message: runner.inbox.put(("command", message)))
     node.subscribe(keys.ESTOP, lambda message: runner.inbox.put(("estop", message)))
+    node.subscribe(keys.STEP_DONE, runner.on_step_done, immediate=True)
 
     def press(params: Press) -> dict[str, JsonValue]:
         runner.inbox.put(("press", params.button))

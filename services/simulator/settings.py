@@ -64,6 +64,23 @@ class SimulatorTable(Section):
     camera: bool = Field(default=True, description="Render and publish camera frames.")
     watchdog_timeout_s: float = Field(default=0.3, gt=0.01, le=5.0, description="Stale setpoints stop the motors.")
     knock_speed_mps: float = Field(default=1.2, gt=0.0, description="A cone hit faster than this is knocked over.")
+    lockstep: bool = Field(
+        default=False, description="Advance only when every participant has consumed the previous step (repeatable)."
+    )
+    lockstep_period_s: float = Field(
+        default=0.02, gt=0.0, le=0.1, description="Simulated time of one lockstep step, s."
+    )
+    lockstep_services: list[str] = Field(
+        default=["localization", "planner", "motion", "vision", "orchestrator"],
+        max_length=32,
+        description="Services the lockstep waits for (those alive when the simulation starts).",
+    )
+    step_timeout_s: float = Field(
+        default=20.0, gt=0.0, le=600.0, description="Wall time a silent participant is waited for, then left out, s."
+    )
+    press_start_at_s: float | None = Field(
+        default=None, ge=0.0, le=3600.0, description="Press start at this simulated time (in lockstep: 1 s when unset)."
+    )
     robot: RobotParams = Field(default_factory=RobotParams)
     rates: Rates = Field(default_factory=Rates)
 

@@ -50,6 +50,7 @@ class Vision:
         self.active = table.search_on_start
         self.cone: str | None = None
         self.pending: Frame | None = None
+        self.busy = False
         self.wake = threading.Event()
         self.lock = threading.Lock()
         self.odometry = (0.0, 0.0)  # v, w
@@ -97,9 +98,18 @@ class Vision:
             with self.lock:
                 frame, self.pending = self.pending, None
                 self.wake.clear()
-            if frame is None or not self.active:
-                continue
-            self.process(frame)
+                self.busy = frame is not None
+            try:
+                if frame is not None and self.active:
+                    self.process(frame)
+            finally:
+                with self.lock:
+                    self.busy = False
+
+    def idle(self) -> bool:
+        """No frame waiting and none being processed (lockstep)."""
+        with self.lock:
+            return self.pending is None and not self.busy
 
     def _frozen(self, frame: Frame) -> bool:
         """Whether the camera keeps sending the same picture. A live sensor's noise makes every JPEG differ;
@@ -196,7 +206,7 @@ class Vision:
 def build(node: Node, settings: VisionSettings) -> None:
     """Declare the vision service on ``node``."""
     vision = Vision(node, settings.vision)
-    node.subscribe(keys.CAMERA, vision.on_frame, in_order=True)
+    node.subscribe(keys.CAMERA, vision.on_frame, in_order=True, settle_after=True)
     node.subscribe(keys.WHEELS, vision.on_wheels, in_order=True)
     node.subscribe(keys.BUMPER, vision.on_bumper)
     node.serve("search", vision.search)
@@ -204,6 +214,7 @@ def build(node: Node, settings: VisionSettings) -> None:
     for condition in (vision.visible, vision.lost, vision.contact):
         condition.publish(False)
     node.worker(vision.loop, name="detector")
+    node.idle_when(vision.idle)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

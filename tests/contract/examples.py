@@ -115,7 +115,13 @@ EXAMPLES: dict[type[Model], Model] = {
     messages.Health: messages.Health(
         header=H, service="motion", status=messages.HealthStatus.OK, uptime_s=12.5, counters={"in.x": 3}
     ),
-    messages.Clock: messages.Clock(header=H, sim_time_ns=123_000_000, speed=10.0),
+    messages.Clock: messages.Clock(
+        header=H, sim_time_ns=123_000_000, speed=10.0, lockstep=True, published={keys.POSE.key(): 6}
+    ),
+    messages.StepDone: messages.StepDone(
+        header=H, service="motion", sim_time_ns=123_000_000, published={keys.WHEEL_SPEEDS.key(): 3}
+    ),
+    messages.LockstepNote: messages.LockstepNote(step_ns=123_000_000, published={keys.ROUTE.key(): 1}),
     messages.GroundTruth: messages.GroundTruth(
         header=H,
         position_m=Vector3(x=1, y=2),

@@ -1,0 +1,187 @@
+"""Lockstep: deterministic stepping of every service in a simulated run (Gazebo/PX4-style, over Zenoh).
+
+In lockstep the simulator advances only when every service has consumed
+the previous step, and every service sees the same messages at the same
+simulated instant on every run, however loaded the machine is:
+
+1. The simulator publishes the step's sensor messages, then ``sim/clock``
+   with ``lockstep`` set and ``published``: how many messages every
+   participant had published on each concrete key when it finished the
+   previous step (the simulator's own counts included).
+2. A service (``Stepper``) holds every message it receives instead of
+   handing it to its callback. On the clock it waits until it has received
+   at least ``published`` on every key it subscribes to (so nothing sent
+   before the step is still in flight), hands the held messages to their
+   callbacks in a fixed order (stamp, key, sequence number), waits until its
+   own work is done (queues drained, workers idle), advances its clock (its
+   timers fire), waits again, then publishes ``sim/step_done/<service>``
+   with its own counts.
+3. An action requested by a service in step ``t`` runs at the callee only
+   once the callee has finished step ``t``; the reply's attachment carries
+   the callee's counts after the action, and the caller adds them to its own
+   ``step_done``, so what an action published is waited for like the rest.
+4. The simulator waits for every participant's ``step_done`` of the step,
+   merges the counts, waits for the commands counted there, applies them in
+   the same fixed order, and steps the physics.
+
+A message lost on the way (a key with drop congestion control under
+overload) would stall the step: each wait is bounded (``step_timeout_s``),
+the shortfall is remembered as a deficit so the next steps do not wait for
+it again, and it is counted (``lockstep.timeouts``). Such a run is no longer
+guaranteed to repeat; nothing else is lost.
+
+Written here because no library steps independent Zenoh processes
+deterministically; the protocol follows Gazebo's lockstep with PX4 (the
+simulator waits for the controller's reply to each step).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import zenoh
+
+log = logging.getLogger(__name__)
+
+SortKey = tuple[int, str, int]
+"""(stamp ns, concrete key, sequence number): the order held messages are delivered in."""
+
+POLL_S = (0.00005, 0.0001, 0.0002, 0.0005, 0.001, 0.002)
+"""Back-off of the waits (the work a step waits for usually takes well under a millisecond)."""
+
+
+def merge_counts(into: dict[str, int], other: dict[str, int]) -> None:
+    """Element-wise maximum of two published-count maps (counts only grow)."""
+    for key, count in other.items():
+        if count > into.get(key, 0):
+            into[key] = count
+
+
+def wait_for(predicate: Callable[[], bool], *, timeout_s: float, stop: threading.Event) -> bool:
+    """Poll ``predicate`` with a short back-off until it holds (True), ``timeout_s`` passes or ``stop`` (False)."""
+    if predicate():
+        return True
+    deadline = time.monotonic() + timeout_s
+    for attempt in range(1_000_000_000):
+        if stop.is_set() or time.monotonic() > deadline:
+            return False
+        time.sleep(POLL_S[min(attempt, len(POLL_S) - 1)])
+        if predicate():
+            return True
+    return False  # pragma: no cover (bounded by the deadline)
+
+
+@dataclass
+class Inbox:
+    """What a node has received per concrete key, and the messages held for the steps to come.
+
+    A step hands over, per key, only as many messages as the step's ``published`` counts say were sent
+    before it began: one that a peer sent during this very step (and that happened to arrive early) waits
+    for the next, so what a step sees never depends on how fast the peers were. A key no participant
+    declares (a person's Zenoh CLI, say) is handed over at the next step.
+    """
+
+    received: dict[str, int] = field(default_factory=dict)
+    deficit: dict[str, int] = field(default_factory=dict)
+    """Messages given up on per key (lost, or sent before this node subscribed): counted as taken."""
+    taken: dict[str, int] = field(default_factory=dict)
+    held: dict[str, deque[tuple[SortKey, Callable[[], None] | None]]] = field(default_factory=dict)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def arrived(self, key: str, deliver: Callable[[], None] | None, order: SortKey, *, hold: bool) -> None:
+        """Count a sample on ``key``; with ``hold``, keep ``deliver`` (None: refused) for the next step."""
+        with self.lock:
+            self.received[key] = self.received.get(key, 0) + 1
+            if hold:
+                self.held.setdefault(key, deque()).append((order, deliver))
+            else:
+                self.taken[key] = self.taken.get(key, 0) + 1
+
+    def shortfall(self, published: dict[str, int], wanted: Callable[[str], bool]) -> dict[str, int]:
+        """Per key this node subscribes to: how many of the published messages have not arrived yet."""
+        with self.lock:
+            return {
+                key: missing
+                for key, count in published.items()
+                if (missing := count - self.received.get(key, 0) - self.deficit.get(key, 0)) > 0 and wanted(key)
+            }
+
+    def give_up(self, missing: dict[str, int]) -> None:
+        """Stop waiting for ``missing`` (they count as arrived and taken from now on)."""
+        with self.lock:
+            for key, count in missing.items():
+                self.deficit[key] = self.deficit.get(key, 0) + count
+
+    def take(self, published: dict[str, int]) -> list[Callable[[], None]]:
+        """The deliveries this step may make (see the class), in their fixed order."""
+        chosen: list[tuple[SortKey, int, Callable[[], None]]] = []
+        with self.lock:
+            for key, queue in self.held.items():
+                allowed = len(queue) if key not in published else published[key] + self.deficit.get(key, 0)
+                allowed -= self.taken.get(key, 0) if key in published else 0
+                for _ in range(min(max(0, allowed), len(queue))):
+                    order, deliver = queue.popleft()
+                    self.taken[key] = self.taken.get(key, 0) + 1
+                    if deliver is not None:
+                        chosen.append((order, len(chosen), deliver))
+        chosen.sort(key=lambda item: (item[0], item[1]))
+        return [deliver for _order, _n, deliver in chosen]
+
+
+class KeyFilter:
+    """Which concrete keys a node's subscriptions match (cached per key)."""
+
+    def __init__(self) -> None:
+        self.expressions: list[zenoh.KeyExpr] = []
+        self._cache: dict[str, bool] = {}
+
+    def add(self, expression: str) -> None:
+        self.expressions.append(zenoh.KeyExpr(expression))
+        self._cache.clear()
+
+    def __call__(self, key: str) -> bool:
+        known = self._cache.get(key)
+        if known is None:
+            concrete = zenoh.KeyExpr(key)
+            known = any(expression.intersects(concrete) for expression in self.expressions)
+            self._cache[key] = known
+        return known
+
+
+@dataclass
+class StepStats:
+    """What lockstep cost and how often it gave up waiting (mirrored into the node's health counters)."""
+
+    steps: int = 0
+    timeouts: int = 0
+    waited_s: float = 0.0
+
+
+def settle(
+    inbox: Inbox,
+    published: dict[str, int],
+    wanted: Callable[[str], bool],
+    *,
+    timeout_s: float,
+    stop: threading.Event,
+    stats: StepStats,
+    what: str,
+    quiet: bool = False,
+) -> None:
+    """Wait until every message counted in ``published`` that ``wanted`` selects has arrived (bounded);
+    ``quiet``: giving up is expected (the first step), neither logged nor counted."""
+    began = time.monotonic()
+    if not wait_for(lambda: not inbox.shortfall(published, wanted), timeout_s=timeout_s, stop=stop):
+        missing = inbox.shortfall(published, wanted)
+        if missing and quiet:
+            inbox.give_up(missing)
+        elif missing and not stop.is_set():
+            stats.timeouts += 1
+            log.warning("lockstep %s: gave up waiting for %s", what, ", ".join(f"{k} x{n}" for k, n in missing.items()))
+            inbox.give_up(missing)
+    stats.waited_s += time.monotonic() - began
