@@ -1,5 +1,5 @@
 # The two quick-start commands, and the rest. Every target bootstraps .venv first.
-.PHONY: sim test faults bench lint schemas keys clean
+.PHONY: sim test faults bench eval eval-tune lint schemas keys clean
 
 VENV := .venv/bin
 
@@ -21,6 +21,18 @@ bench: .venv/.magellan-lock
 	$(VENV)/python tests/bench/bench_motion.py $(ARGS)
 	$(VENV)/python tests/bench/bench_vision.py $(ARGS)
 	$(VENV)/python tests/bench/bench_main.py $(ARGS)
+
+# The standing evaluation: 100 generated courses, kinds in turn. Figures are reported on the reporting set
+# (seeds 1000-1099); tune on the tuning set (seeds 0-99, `make eval-tune`), never on the reporting set.
+# Generated once (deterministic per seed); the results file resumes an interrupted evaluation.
+EVAL_N ?= 100
+eval: .venv/.magellan-lock
+	@test -f build/eval/courses/.made-$(EVAL_N) || ($(VENV)/magellan course generate -o build/eval/courses --n $(EVAL_N) --seed 1000 && touch build/eval/courses/.made-$(EVAL_N))
+	$(VENV)/magellan eval build/eval/courses --results build/eval/results.jsonl $(ARGS)
+
+eval-tune: .venv/.magellan-lock
+	@test -f build/eval-tune/courses/.made-$(EVAL_N) || ($(VENV)/magellan course generate -o build/eval-tune/courses --n $(EVAL_N) --seed 0 && touch build/eval-tune/courses/.made-$(EVAL_N))
+	$(VENV)/magellan eval build/eval-tune/courses --results build/eval-tune/results.jsonl $(ARGS)
 
 lint: .venv/.magellan-lock
 	$(VENV)/ruff check . && $(VENV)/ruff format --check . && $(VENV)/mypy .

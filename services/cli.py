@@ -93,7 +93,13 @@ def schemas_export(
 def sim(
     course: Annotated[Path | None, typer.Option(help="course file (default: the built-in course)")] = None,
     seed: Annotated[int, typer.Option(help="seed of every random draw in the simulator and planner")] = 1,
-    speed: Annotated[float, typer.Option(help="simulated seconds per wall second (0: as fast as possible)")] = 6.0,
+    speed: Annotated[
+        float | None,
+        typer.Option(help="simulated seconds per wall second (0: as fast as it goes; default 0 in lockstep, else 6)"),
+    ] = None,
+    lockstep: Annotated[
+        bool, typer.Option(help="the simulator waits for every service each step: the same seed, the same run")
+    ] = True,
     timeout: Annotated[float, typer.Option(help="wall-clock limit of the whole run, s")] = 600.0,
     as_json: Annotated[bool, typer.Option("--json", help="print the result as one JSON object")] = False,
     run_dir: Annotated[Path | None, typer.Option(help="where logs and run.mcap go (default runs/<time>)")] = None,
@@ -107,7 +113,8 @@ def sim(
     import datetime  # noqa: PLC0415
 
     from schemas.files import FileError  # noqa: PLC0415
-    from services.launch.simrun import Progress, result_json  # noqa: PLC0415
+    from services.launch.profile import load_profile  # noqa: PLC0415
+    from services.launch.simrun import Progress, result_json, steps_in_lockstep  # noqa: PLC0415
     from services.launch.simrun import run as run_sim  # noqa: PLC0415
     from services.simulator.settings import BUILTIN_COURSE  # noqa: PLC0415
 
@@ -132,8 +139,11 @@ def sim(
         )
 
     try:
-        result = run_sim(chosen, speed=speed, seed=seed, timeout_s=timeout, run_dir=directory, profile=profile,
-                         echo=echo if verbose else None, on_progress=None if as_json else show)  # fmt: skip
+        stepped = lockstep and steps_in_lockstep(load_profile(profile)[0])  # not the emulated gateway's profile
+        pace = speed if speed is not None else (0.0 if stepped else 6.0)
+        result = run_sim(chosen, speed=pace, seed=seed, timeout_s=timeout, run_dir=directory, profile=profile,
+                         echo=echo if verbose else None, on_progress=None if as_json else show,
+                         lockstep=stepped)  # fmt: skip
     except FileError as error:
         status_line.stop()
         errors.print(str(error), markup=False, highlight=False)
@@ -321,6 +331,123 @@ def plan_offline(
         )
     console.print(table)
     console.print(f"expected time {found.order.time_s:.0f} s, score {found.order.score_s:.0f} s; wrote {output}")
+
+
+course_app = typer.Typer(help="Courses: draw random RoboMagellan courses with their ideal run.", no_args_is_help=True)
+app.add_typer(course_app, name="course")
+
+
+@course_app.command("generate")
+def course_generate(
+    output: Annotated[Path, typer.Option("-o", "--output", help="folder for the course files and maps/")] = Path(
+        "courses"
+    ),
+    n: Annotated[int, typer.Option("--n", min=1, max=10_000, help="how many courses")] = 1,
+    seed: Annotated[int, typer.Option(min=0, help="seed of the first course (the next ones count up)")] = 0,
+    kind: Annotated[
+        list[str] | None, typer.Option(help="campus, sports, open or competition (repeat; default all, in turn)")
+    ] = None,
+    map_file: Annotated[
+        Path | None, typer.Option("--map", help="draw on this map (its georeference file) instead")
+    ] = None,
+    plot: Annotated[bool, typer.Option(help="also draw each course with its ideal path to NAME.png")] = False,
+    scale: Annotated[
+        float, typer.Option(min=0.3, max=3.0, help="size of the generated maps (0.5: half as wide)")
+    ] = 1.0,
+) -> None:
+    """Draw N random courses (deterministic per seed), each with its grid-optimal path and ideal score."""
+    from rich.progress import Progress as Bar  # noqa: PLC0415
+
+    from schemas.files import FileError  # noqa: PLC0415
+    from services.simulator.generate import KINDS, CourseGenerationError, draw_course, generate, write  # noqa: PLC0415
+
+    kinds = tuple(kind or KINDS)
+    unknown = [k for k in kinds if k not in KINDS]
+    if unknown:
+        errors.print(f"[red]unknown kind {', '.join(unknown)}; choose from {', '.join(KINDS)}[/red]")
+        raise typer.Exit(2)
+    table = Table(title=f"{n} courses in {output}")
+    for column in ("course", "kind", "site", "cones", "order", "ideal path m", "ideal score s"):
+        table.add_column(column)
+    with Bar(console=errors, transient=True) as bar:
+        task = bar.add_task("generating", total=n)
+        for i in range(n):
+            chosen = kinds[i % len(kinds)]
+            try:
+                generated = generate(chosen, seed + i, user_map=map_file, scale=scale)
+            except (FileError, CourseGenerationError) as error:
+                errors.print(str(error), markup=False, highlight=False)
+                raise typer.Exit(2) from None
+            path = write(generated, output)
+            course, reference = generated.course, generated.course.reference
+            assert reference is not None
+            if plot:
+                draw_course(path, path.with_suffix(".png"))
+            origin = course.origin
+            table.add_row(course.name, reference.kind, f"{origin.latitude_deg:.4f}, {origin.longitude_deg:.4f}",
+                          str(len(course.mission.cones)), " > ".join(reference.order), f"{reference.length_m:.0f}",
+                          f"{reference.ideal_score_s:.0f}")  # fmt: skip
+            bar.advance(task)
+    console.print(table)
+
+
+@app.command("eval")
+def evaluate(
+    courses: Annotated[list[Path], typer.Argument(help="course files or folders of them")],
+    jobs: Annotated[int | None, typer.Option(min=1, help="parallel runs (default: what the cores sustain)")] = None,
+    seeds: Annotated[int, typer.Option(min=1, help="runs per course, seeds 1..K")] = 1,
+    results: Annotated[Path, typer.Option(help="JSON-lines results file (resumed if it exists)")] = Path(
+        "eval/results.jsonl"
+    ),
+    png: Annotated[Path | None, typer.Option(help="figure of the evaluation (default beside the results)")] = None,
+    require: Annotated[
+        list[str] | None,
+        typer.Option(help="fail below a rate: 0.95 (destination) or destination=0.95, all_cones=, collision_free="),
+    ] = None,
+    scheduler: Annotated[
+        str | None, typer.Option(help="a Dask scheduler (tcp://HOST:8786) to run on; needs magellan[cluster]")
+    ] = None,
+    timeout: Annotated[float, typer.Option(help="wall-clock limit of one run, s")] = 1800.0,
+) -> None:
+    """Run the mission on every course (and seed) in lockstep; a table, a PNG, and the failures by cause."""
+    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn  # noqa: PLC0415
+    from rich.progress import Progress as Bar  # noqa: PLC0415
+
+    from services.launch import evaluate as ev  # noqa: PLC0415
+
+    try:
+        found = ev.find_courses(courses)
+        thresholds = ev.parse_requirements(require or [])
+    except (FileNotFoundError, ValueError) as error:
+        errors.print(f"[red]{error}[/red]")
+        raise typer.Exit(2) from None
+    specs = ev.plan_runs(found, seeds, results.parent, timeout_s=timeout)
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Bar(*columns, console=errors) as bar:
+        task = bar.add_task("runs", total=len(specs))
+        bar.update(task, completed=sum(1 for r in ev.read_results(results)
+                                       if (r["course_path"], r["seed"]) in {s.key for s in specs}))  # fmt: skip
+
+        def on_row(row: dict[str, Any]) -> None:
+            mark = "touched" if row["destination_touched"] else f"FAILED ({row['cause']})"
+            bar.console.print(f"{row['course']} seed {row['seed']}: {mark}, score {row['score_s']}")
+            bar.advance(task)
+
+        rows = ev.execute(specs, results, jobs=jobs or ev.default_jobs(), scheduler=scheduler, on_row=on_row)
+    summary = ev.summarise(rows)
+    figure = png or results.with_suffix(".png")
+    ev.draw(rows, summary, figure)
+    console.print(ev.summary_table(summary))
+    for row in rows:
+        if not row["destination_touched"]:
+            console.print(
+                f"  {row['course']} seed {row['seed']}: {row['cause']} ({row['reason']}): {ev.report_command(row)}"
+            )
+    console.print(f"results in {results}, figure in {figure}")
+    short = ev.below(summary, thresholds)
+    if short:
+        errors.print(f"[red]below the required rate: {', '.join(short)}[/red]")
+        raise typer.Exit(1)
 
 
 motion_app = typer.Typer(help="Motion tools: system identification of the wheel plant.", no_args_is_help=True)

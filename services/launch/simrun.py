@@ -113,9 +113,11 @@ def run(
     """One simulated run; the referee's result. ``launcher_options`` go to the ``Launcher`` (its meeting point);
     ``during`` is called with the launcher and the progress every 0.2 s of the run (fault injection).
     ``lockstep``: the simulator steps only when every service has consumed the step and presses start itself,
-    so the same course and seed give the same run (``speed`` then caps the pace; 0 is as fast as it goes)."""
+    so the same course and seed give the same run (``speed`` then caps the pace; 0 is as fast as it goes);
+    ignored for a profile that cannot (``steps_in_lockstep``)."""
     course_model, _map = load_course(course)
     spec, _path = load_profile(profile) if not isinstance(profile, Profile) else (profile, None)
+    lockstep = lockstep and steps_in_lockstep(spec)
     variables = {"course": str(course.resolve()), "speed": f"{speed:g}", "seed": str(seed),
                  "lockstep": "true" if lockstep else "false"}  # fmt: skip
     started = time.monotonic()
@@ -184,6 +186,13 @@ def run(
         cpu_s=cpu,
         messages_missing=recorder.missing(),
     )
+
+
+def steps_in_lockstep(profile: Profile) -> bool:
+    """Whether a profile can run in lockstep: it hands ``{lockstep}`` to its services (the ``sim`` profile does;
+    ``emulated`` does not, its gateway lives on the wall clock)."""
+    texts = [text for s in profile.services for text in (*s.args, *s.settings.values(), *s.env.values())]
+    return any("{lockstep}" in text for text in texts)
 
 
 def result_json(result: Result) -> str:

@@ -68,7 +68,7 @@ class SimulatorTable(Section):
         default=False, description="Advance only when every participant has consumed the previous step (repeatable)."
     )
     lockstep_period_s: float = Field(
-        default=0.02, gt=0.0, le=0.1, description="Simulated time of one lockstep step, s."
+        default=0.05, gt=0.0, le=0.1, description="Simulated time of one lockstep step (motion's 20 Hz period), s."
     )
     lockstep_services: list[str] = Field(
         default=["localization", "planner", "motion", "vision", "orchestrator"],

@@ -1,0 +1,121 @@
+"""Evaluation at scale (issue 18): generated courses, ``magellan eval``, and lockstep runs that repeat.
+
+Real processes on real Zenoh sessions: each run is the whole stack as ``magellan sim`` starts it.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+
+from services.launch import evaluate as ev
+from services.launch.simrun import run
+from services.simulator.settings import COURSES
+
+ROOT = Path(__file__).resolve().parents[2]
+MAGELLAN = Path(sys.executable).with_name("magellan")
+
+
+def magellan(*args: str, timeout_s: float) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([str(MAGELLAN), *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout_s)
+
+
+@pytest.mark.timeout(900)
+def test_eval_runs_generated_courses_and_matches_magellan_sim(tmp_path: Path) -> None:
+    courses = tmp_path / "courses"
+    made = magellan("course", "generate", "-o", str(courses), "--n", "3", "--seed", "41", "--scale", "0.35",
+                    "--kind", "competition", "--kind", "sports", "--kind", "open", timeout_s=120)  # fmt: skip
+    assert made.returncode == 0, made.stderr
+    assert sorted(p.name for p in courses.glob("*.toml")) == ["competition_0041.toml", "open_0043.toml",
+                                                                "sports_0042.toml"]  # fmt: skip
+    results = tmp_path / "eval" / "results.jsonl"
+    done = magellan("eval", str(courses), "--jobs", "1", "--results", str(results), "--timeout", "400",
+                    timeout_s=800)  # fmt: skip
+    rows = ev.read_results(results)
+    print(done.stdout[-3000:])
+    assert len(rows) == 3, (done.stdout[-2000:], done.stderr[-2000:])
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "destination touched" in done.stdout and "score / ideal, median" in done.stdout
+    png = results.with_suffix(".png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for row in rows:
+        assert row["kind"] in ("open", "competition", "sports")
+        assert row["ideal_score_s"] > 0 and (row["cause"] is None) == row["destination_touched"]
+        if row["destination_touched"]:
+            assert row["score_ratio"] == pytest.approx(row["score_s"] / row["ideal_score_s"])
+    # resumed: nothing is run again (no run folder is touched), and the summary is the same
+    logs = {path: path.stat().st_mtime_ns for path in (tmp_path / "eval" / "runs").glob("*/simulator.log")}
+    assert len(logs) == 3
+    again = magellan("eval", str(courses), "--jobs", "1", "--results", str(results), timeout_s=120)
+    assert again.returncode == done.returncode and len(ev.read_results(results)) == 3
+    assert {path: path.stat().st_mtime_ns for path in logs} == logs
+    assert "evaluation: 3 runs" in again.stdout
+    assert ev.summarise(ev.read_results(results)) == ev.summarise(rows)
+    # --require below what was reached fails the command
+    touched = sum(row["destination_touched"] for row in rows)
+    if touched < 3:
+        strict = magellan("eval", str(courses), "--results", str(results), "--require", "1.0", timeout_s=120)
+        assert strict.returncode == 1 and "below the required rate" in strict.stderr
+    loose = magellan("eval", str(courses), "--results", str(results), "--require", "destination=0", timeout_s=120)
+    assert loose.returncode == 0
+    # eval's figures are what magellan sim --json gives for the same course and seed (lockstep: the same run)
+    first = next(row for row in rows if row["course"] == "open_0043")
+    single = magellan("sim", "--course", first["course_path"], "--seed", "1", "--json", "--timeout", "400",
+                      "--run-dir", str(tmp_path / "single"), timeout_s=500)  # fmt: skip
+    result = json.loads(single.stdout.strip().splitlines()[-1])
+    assert result["destination_touched"] == first["destination_touched"]
+    assert (result["score_s"] is None) == (first["score_s"] is None)
+    if first["score_s"] is not None:
+        assert result["score_s"] == pytest.approx(first["score_s"], abs=0.1)
+    for cone in result["cones"]:
+        expected = first["touch_times_s"][cone["name"]]
+        assert (cone["touched_at_s"] is None) == (expected is None)
+        if expected is not None:
+            assert cone["touched_at_s"] == pytest.approx(expected, abs=0.1)
+
+
+@pytest.mark.timeout(600)
+def test_the_same_course_and_seed_twice_in_lockstep_on_a_loaded_machine_give_the_same_run(tmp_path: Path) -> None:
+    """Two runs at once on two cores (each slows the other at random): the same cones, touch times within
+    0.1 s, the same score."""
+    results: dict[int, object] = {}
+
+    def one(index: int) -> None:
+        results[index] = run(COURSES / "open_field.toml", speed=0.0, seed=4, timeout_s=500.0,
+                             run_dir=tmp_path / f"run{index}", robot=f"twin{index}", lockstep=True)  # fmt: skip
+
+    threads = [threading.Thread(target=one, args=(i,)) for i in (0, 1)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(timeout=560)
+    a, b = results[0], results[1]
+    print([(c["name"], c["touched_at_s"]) for c in a.cones], a.score_s, a.wall_s)  # type: ignore[attr-defined]
+    print([(c["name"], c["touched_at_s"]) for c in b.cones], b.score_s, b.wall_s)  # type: ignore[attr-defined]
+    assert a.destination_touched and b.destination_touched  # type: ignore[attr-defined]
+    for x, y in zip(a.cones, b.cones, strict=True):  # type: ignore[attr-defined]
+        assert x["touched"] == y["touched"]
+        if x["touched"]:
+            assert abs(x["touched_at_s"] - y["touched_at_s"]) <= 0.1
+    assert a.score_s == pytest.approx(b.score_s, abs=1e-6)  # type: ignore[attr-defined]
+    assert a.collisions == b.collisions  # type: ignore[attr-defined]
+
+
+@pytest.mark.timeout(600)
+def test_eval_sends_the_runs_to_a_dask_cluster(tmp_path: Path) -> None:
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        results = tmp_path / "results.jsonl"
+        done = magellan("eval", str(COURSES / "open_field.toml"), "--seeds", "2", "--results", str(results),
+                        "--scheduler", cluster.scheduler_address, "--timeout", "300", timeout_s=560)  # fmt: skip
+        rows = ev.read_results(results)
+        assert len(rows) == 2, (done.stdout[-2000:], done.stderr[-3000:])
+        assert {row["seed"] for row in rows} == {1, 2}
+        assert all(row["destination_touched"] for row in rows), rows
+        workers = {Path(row["run_dir"]).name for row in rows}
+        assert len(workers) == 2
