@@ -1,0 +1,100 @@
+"""Lockstep bookkeeping (services/common/lockstep.py): what a step hands over, what it waits for, when it gives up."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from services.common.clock import SimClock, TimerSet
+from services.common.lockstep import Inbox, KeyFilter, StepStats, merge_counts, settle
+
+POSE, SONAR, CLI = "magellan/bruce/state/pose", "magellan/bruce/sensors/sonar", "magellan/bruce/sensors/buttons"
+
+
+def test_a_step_hands_over_only_what_was_published_before_it_in_a_fixed_order() -> None:
+    inbox = Inbox()
+    seen: list[str] = []
+    # arrival order is not stamp order; the third pose was sent during this step (it arrived early)
+    for key, stamp, label in ((SONAR, 20, "sonar@20"), (POSE, 30, "pose@30"), (POSE, 10, "pose@10"),
+                              (POSE, 50, "pose@50")):  # fmt: skip
+        inbox.arrived(key, lambda label=label: seen.append(label), (stamp, key, stamp), hold=True)
+    for deliver in inbox.take({POSE: 2, SONAR: 1}):
+        deliver()
+    assert seen == ["pose@10", "sonar@20", "pose@30"]
+    for deliver in inbox.take({POSE: 3, SONAR: 1}):  # the next step counts the third pose
+        deliver()
+    assert seen[-1] == "pose@50" and len(seen) == 4
+
+
+def test_a_refused_message_takes_its_place_in_the_count_and_is_never_delivered() -> None:
+    inbox = Inbox()
+    seen: list[int] = []
+    inbox.arrived(POSE, None, (1, POSE, 0), hold=True)  # refused (did not validate)
+    inbox.arrived(POSE, lambda: seen.append(2), (2, POSE, 1), hold=True)
+    for deliver in inbox.take({POSE: 1}):
+        deliver()
+    assert seen == []  # the one message counted was the refused one
+    for deliver in inbox.take({POSE: 2}):
+        deliver()
+    assert seen == [2]
+
+
+def test_a_key_no_participant_declares_is_handed_over_at_the_next_step() -> None:
+    inbox = Inbox()
+    seen: list[str] = []
+    inbox.arrived(CLI, lambda: seen.append("press"), (0, CLI, 0), hold=True)  # a person's zenoh put
+    for deliver in inbox.take({POSE: 0}):
+        deliver()
+    assert seen == ["press"]
+
+
+def test_settle_waits_for_messages_in_flight_and_gives_up_on_lost_ones_once() -> None:
+    inbox, stats, stop = Inbox(), StepStats(), threading.Event()
+    wanted = KeyFilter()
+    wanted.add("magellan/bruce/state/*")
+
+    def late() -> None:
+        time.sleep(0.05)
+        inbox.arrived(POSE, lambda: None, (0, POSE, 0), hold=True)
+
+    thread = threading.Thread(target=late)
+    thread.start()
+    settle(inbox, {POSE: 1, SONAR: 5}, wanted, timeout_s=2.0, stop=stop, stats=stats, what="test")
+    thread.join()
+    assert inbox.received[POSE] == 1 and stats.timeouts == 0  # sonar is not subscribed: not waited for
+    began = time.monotonic()
+    settle(inbox, {POSE: 3}, wanted, timeout_s=0.1, stop=stop, stats=stats, what="test")
+    assert stats.timeouts == 1 and time.monotonic() - began >= 0.1
+    assert inbox.shortfall({POSE: 3}, wanted) == {}  # the two lost ones are not waited for again
+    began = time.monotonic()
+    settle(inbox, {POSE: 3}, wanted, timeout_s=5.0, stop=stop, stats=stats, what="test")
+    assert time.monotonic() - began < 1.0 and stats.timeouts == 1
+
+
+def test_counts_merge_as_maxima() -> None:
+    counts = {POSE: 3, SONAR: 1}
+    merge_counts(counts, {POSE: 2, CLI: 4})
+    assert counts == {POSE: 3, SONAR: 1, CLI: 4}
+
+
+def test_timers_say_when_they_have_caught_up_with_the_clock() -> None:
+    clock, stop = SimClock(), threading.Event()
+    fired: list[int] = []
+    timers = TimerSet(clock)
+    timers.add(0.05, fired.append, name="tick")
+    thread = threading.Thread(target=timers.run, args=(stop,))
+    thread.start()
+    try:
+        deadline = time.monotonic() + 2
+        while not timers.caught_up() and time.monotonic() < deadline:
+            time.sleep(0.001)
+        assert timers.caught_up() and fired == []
+        clock.advance(50_000_000)
+        deadline = time.monotonic() + 2
+        while not timers.caught_up() and time.monotonic() < deadline:
+            time.sleep(0.001)
+        assert fired == [50_000_000] and timers.caught_up()
+    finally:
+        stop.set()
+        clock.notify()
+        thread.join(timeout=2)
