@@ -26,9 +26,12 @@ simulated instant on every run, however loaded the machine is:
 
 A message lost on the way (a key with drop congestion control under
 overload) would stall the step: each wait is bounded (``step_timeout_s``),
-the shortfall is remembered as a deficit so the next steps do not wait for
-it again, and it is counted (``lockstep.timeouts``). Such a run is no longer
-guaranteed to repeat; nothing else is lost.
+the messages given up on are not waited for again (one that comes late
+after all is still handed over, at the next step), and it is counted
+(``lockstep.timeouts``). Such a run is no longer guaranteed to repeat;
+nothing else is lost. Messages are matched to steps by their publisher's
+sequence number on the key (``header.seq``), so a guess that was wrong never
+lets a later message through early.
 
 Written here because no library steps independent Zenoh processes
 deterministically; the protocol follows Gazebo's lockstep with PX4 (the
@@ -80,57 +83,63 @@ def wait_for(predicate: Callable[[], bool], *, timeout_s: float, stop: threading
 class Inbox:
     """What a node has received per concrete key, and the messages held for the steps to come.
 
-    A step hands over, per key, only as many messages as the step's ``published`` counts say were sent
-    before it began: one that a peer sent during this very step (and that happened to arrive early) waits
-    for the next, so what a step sees never depends on how fast the peers were. A key no participant
-    declares (a person's Zenoh CLI, say) is handed over at the next step.
+    Every message carries its publisher's sequence number on its key (``header.seq``, from 0), and a
+    step's ``published`` counts say how many each publisher had sent when the step began: a step hands
+    over exactly the held messages numbered below that count. One that a peer sent during this very step
+    (and that happened to arrive early) waits for the next, so what a step sees never depends on how fast
+    the peers were. A key no participant declares (a person's Zenoh CLI, say) is handed over at once.
     """
 
     received: dict[str, int] = field(default_factory=dict)
-    deficit: dict[str, int] = field(default_factory=dict)
-    """Messages given up on per key (lost, or sent before this node subscribed): counted as taken."""
-    taken: dict[str, int] = field(default_factory=dict)
-    held: dict[str, deque[tuple[SortKey, Callable[[], None] | None]]] = field(default_factory=dict)
+    last_seq: dict[str, int] = field(default_factory=dict)
+    given_up: dict[str, int] = field(default_factory=dict)
+    """Per key: messages numbered below this are not waited for (lost, or sent before this node subscribed)."""
+    held: dict[str, deque[tuple[int, SortKey, Callable[[], None] | None]]] = field(default_factory=dict)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
-    def arrived(self, key: str, deliver: Callable[[], None] | None, order: SortKey, *, hold: bool) -> None:
-        """Count a sample on ``key``; with ``hold``, keep ``deliver`` (None: refused) for the next step."""
+    def arrived(
+        self, key: str, deliver: Callable[[], None] | None, order: SortKey, *, hold: bool, seq: int | None = None
+    ) -> None:
+        """Count a sample on ``key`` numbered ``seq`` (None: unreadable); with ``hold``, keep ``deliver``
+        (None: refused) for the step that counts it."""
         with self.lock:
             self.received[key] = self.received.get(key, 0) + 1
+            if seq is None:
+                return
+            self.last_seq[key] = max(seq, self.last_seq.get(key, -1))
             if hold:
-                self.held.setdefault(key, deque()).append((order, deliver))
-            else:
-                self.taken[key] = self.taken.get(key, 0) + 1
+                self.held.setdefault(key, deque()).append((seq, order, deliver))
 
     def shortfall(self, published: dict[str, int], wanted: Callable[[str], bool]) -> dict[str, int]:
-        """Per key this node subscribes to: how many of the published messages have not arrived yet."""
+        """Per key this node subscribes to: how many of the published messages it still waits for."""
         with self.lock:
             return {
-                key: missing
+                key: count - 1 - self.last_seq.get(key, -1)
                 for key, count in published.items()
-                if (missing := count - self.received.get(key, 0) - self.deficit.get(key, 0)) > 0 and wanted(key)
+                if count > self.given_up.get(key, 0) and self.last_seq.get(key, -1) < count - 1 and wanted(key)
             }
 
-    def give_up(self, missing: dict[str, int]) -> None:
-        """Stop waiting for ``missing`` (they count as arrived and taken from now on)."""
+    def give_up(self, published: dict[str, int], missing: dict[str, int]) -> None:
+        """Stop waiting for the ``missing`` messages of ``published`` (a late one is still handed over)."""
         with self.lock:
-            for key, count in missing.items():
-                self.deficit[key] = self.deficit.get(key, 0) + count
+            for key in missing:
+                self.given_up[key] = max(self.given_up.get(key, 0), published[key])
 
     def take(self, published: dict[str, int]) -> list[Callable[[], None]]:
-        """The deliveries this step may make (see the class), in their fixed order."""
-        chosen: list[tuple[SortKey, int, Callable[[], None]]] = []
+        """The deliveries this step makes (see the class), in their fixed order."""
+        chosen: list[tuple[SortKey, Callable[[], None]]] = []
         with self.lock:
-            for key, queue in self.held.items():
-                allowed = len(queue) if key not in published else published[key] + self.deficit.get(key, 0)
-                allowed -= self.taken.get(key, 0) if key in published else 0
-                for _ in range(min(max(0, allowed), len(queue))):
-                    order, deliver = queue.popleft()
-                    self.taken[key] = self.taken.get(key, 0) + 1
-                    if deliver is not None:
-                        chosen.append((order, len(chosen), deliver))
-        chosen.sort(key=lambda item: (item[0], item[1]))
-        return [deliver for _order, _n, deliver in chosen]
+            for key, waiting in self.held.items():
+                limit = published.get(key)
+                keep: deque[tuple[int, SortKey, Callable[[], None] | None]] = deque()
+                for seq, order, deliver in waiting:
+                    if limit is not None and seq >= limit:
+                        keep.append((seq, order, deliver))
+                    elif deliver is not None:
+                        chosen.append((order, deliver))
+                self.held[key] = keep
+        chosen.sort(key=lambda item: item[0])
+        return [deliver for _order, deliver in chosen]
 
 
 class KeyFilter:
@@ -179,9 +188,9 @@ def settle(
     if not wait_for(lambda: not inbox.shortfall(published, wanted), timeout_s=timeout_s, stop=stop):
         missing = inbox.shortfall(published, wanted)
         if missing and quiet:
-            inbox.give_up(missing)
+            inbox.give_up(published, missing)
         elif missing and not stop.is_set():
             stats.timeouts += 1
             log.warning("lockstep %s: gave up waiting for %s", what, ", ".join(f"{k} x{n}" for k, n in missing.items()))
-            inbox.give_up(missing)
+            inbox.give_up(published, missing)
     stats.waited_s += time.monotonic() - began

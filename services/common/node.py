@@ -334,13 +334,14 @@ class Node:
         def on_sample(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
             deliver: Callable[[], None] | None = None
-            order = (0, key, 0)
+            order: tuple[int, str, int] | None = None
             try:
                 deliver, order = accept(sample, key)
             finally:
                 hold = self.lockstep and not immediate
                 if counted:
-                    self.inbox.arrived(key, deliver, order, hold=hold)
+                    self.inbox.arrived(key, deliver, order or (0, key, 0), hold=hold,
+                                       seq=order[2] if order is not None else None)  # fmt: skip
             if deliver is not None and not hold:
                 deliver()
 
@@ -357,7 +358,8 @@ class Node:
 
             return call
 
-        def accept(sample: zenoh.Sample, key: str) -> tuple[Callable[[], None] | None, tuple[int, str, int]]:
+        def accept(sample: zenoh.Sample, key: str) -> tuple[Callable[[], None] | None, tuple[int, str, int] | None]:
+            """The delivery of a sample (None if refused) and its order (None if it could not be read)."""
             self.counters.add(counter_in)
             try:
                 if spec.encoding is Encoding.JPEG:
@@ -369,7 +371,7 @@ class Node:
             except DecodeError as error:
                 self.counters.add(counter_rej)
                 self._warn_rejected(spec.template, str(error))
-                return None, (0, key, 0)
+                return None, None
             stamped: Any = message.header if isinstance(message, Frame) else message
             header = getattr(stamped, "header", None)
             stamp: int = header.stamp_ns if header is not None else 0
@@ -380,7 +382,7 @@ class Node:
                     self.counters.add(counter_rej)
                     self.counters.add(f"out_of_order.{spec.template}")
                     self._warn_rejected(spec.template, f"stamp {stamp} is older than the last one accepted")
-                    return None, (stamp, key, 0)
+                    return None, (stamp, key, header.seq if header is not None else 0)
             return deliver_to(message, key), (stamp, key, header.seq if header is not None else 0)
 
         self._declared.append(self.session.declare_subscriber(expression, on_sample))

@@ -15,9 +15,10 @@ def test_a_step_hands_over_only_what_was_published_before_it_in_a_fixed_order() 
     inbox = Inbox()
     seen: list[str] = []
     # arrival order is not stamp order; the third pose was sent during this step (it arrived early)
-    for key, stamp, label in ((SONAR, 20, "sonar@20"), (POSE, 30, "pose@30"), (POSE, 10, "pose@10"),
-                              (POSE, 50, "pose@50")):  # fmt: skip
-        inbox.arrived(key, lambda label=label: seen.append(label), (stamp, key, stamp), hold=True)
+    # (the pose at 10 was sent first but arrives second: stamps, not arrivals, order a step)
+    for key, stamp, seq, label in ((SONAR, 20, 0, "sonar@20"), (POSE, 30, 1, "pose@30"), (POSE, 10, 0, "pose@10"),
+                                   (POSE, 50, 2, "pose@50")):  # fmt: skip
+        inbox.arrived(key, lambda label=label: seen.append(label), (stamp, key, seq), hold=True, seq=seq)
     for deliver in inbox.take({POSE: 2, SONAR: 1}):
         deliver()
     assert seen == ["pose@10", "sonar@20", "pose@30"]
@@ -29,8 +30,8 @@ def test_a_step_hands_over_only_what_was_published_before_it_in_a_fixed_order() 
 def test_a_refused_message_takes_its_place_in_the_count_and_is_never_delivered() -> None:
     inbox = Inbox()
     seen: list[int] = []
-    inbox.arrived(POSE, None, (1, POSE, 0), hold=True)  # refused (did not validate)
-    inbox.arrived(POSE, lambda: seen.append(2), (2, POSE, 1), hold=True)
+    inbox.arrived(POSE, None, (1, POSE, 0), hold=True, seq=0)  # refused (stamped before the last one)
+    inbox.arrived(POSE, lambda: seen.append(2), (2, POSE, 1), hold=True, seq=1)
     for deliver in inbox.take({POSE: 1}):
         deliver()
     assert seen == []  # the one message counted was the refused one
@@ -42,7 +43,7 @@ def test_a_refused_message_takes_its_place_in_the_count_and_is_never_delivered()
 def test_a_key_no_participant_declares_is_handed_over_at_the_next_step() -> None:
     inbox = Inbox()
     seen: list[str] = []
-    inbox.arrived(CLI, lambda: seen.append("press"), (0, CLI, 0), hold=True)  # a person's zenoh put
+    inbox.arrived(CLI, lambda: seen.append("press"), (0, CLI, 0), hold=True, seq=0)  # a person's zenoh put
     for deliver in inbox.take({POSE: 0}):
         deliver()
     assert seen == ["press"]
@@ -55,7 +56,7 @@ def test_settle_waits_for_messages_in_flight_and_gives_up_on_lost_ones_once() ->
 
     def late() -> None:
         time.sleep(0.05)
-        inbox.arrived(POSE, lambda: None, (0, POSE, 0), hold=True)
+        inbox.arrived(POSE, lambda: None, (0, POSE, 0), hold=True, seq=0)
 
     thread = threading.Thread(target=late)
     thread.start()
@@ -69,6 +70,32 @@ def test_settle_waits_for_messages_in_flight_and_gives_up_on_lost_ones_once() ->
     began = time.monotonic()
     settle(inbox, {POSE: 3}, wanted, timeout_s=5.0, stop=stop, stats=stats, what="test")
     assert time.monotonic() - began < 1.0 and stats.timeouts == 1
+    # one of them comes after all: it is handed over (late), and a later one still waits for its own step
+    seen: list[int] = []
+    inbox.arrived(POSE, lambda: seen.append(2), (2, POSE, 2), hold=True, seq=2)
+    inbox.arrived(POSE, lambda: seen.append(3), (3, POSE, 3), hold=True, seq=3)
+    for deliver in inbox.take({POSE: 3}):
+        deliver()
+    assert seen == [2]
+
+
+def test_a_message_given_up_on_at_the_start_never_lets_a_later_one_through_early() -> None:
+    """At the first steps a node gives up at once on what it has not received (sent before it subscribed,
+    or merely slow); a slow one arriving afterwards must not make room for a message of a later step."""
+    inbox, stats, stop = Inbox(), StepStats(), threading.Event()
+    wanted = KeyFilter()
+    wanted.add("magellan/bruce/**")
+    settle(inbox, {POSE: 2}, wanted, timeout_s=0.01, stop=stop, stats=stats, what="first", quiet=True)
+    assert stats.timeouts == 0  # quiet: expected at the start
+    seen: list[int] = []
+    for seq in (0, 1, 2):  # 0 and 1 were slow, 2 belongs to the next step
+        inbox.arrived(POSE, lambda seq=seq: seen.append(seq), (seq, POSE, seq), hold=True, seq=seq)
+    for deliver in inbox.take({POSE: 2}):
+        deliver()
+    assert seen == [0, 1]
+    for deliver in inbox.take({POSE: 3}):
+        deliver()
+    assert seen == [0, 1, 2]
 
 
 def test_counts_merge_as_maxima() -> None:
