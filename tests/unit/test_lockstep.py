@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+from functools import partial
 
 from services.common.clock import SimClock, TimerSet
 from services.common.lockstep import Inbox, KeyFilter, StepStats, merge_counts, settle
@@ -18,7 +19,7 @@ def test_a_step_hands_over_only_what_was_published_before_it_in_a_fixed_order() 
     # (the pose at 10 was sent first but arrives second: stamps, not arrivals, order a step)
     for key, stamp, seq, label in ((SONAR, 20, 0, "sonar@20"), (POSE, 30, 1, "pose@30"), (POSE, 10, 0, "pose@10"),
                                    (POSE, 50, 2, "pose@50")):  # fmt: skip
-        inbox.arrived(key, lambda label=label: seen.append(label), (stamp, key, seq), hold=True, seq=seq)
+        inbox.arrived(key, partial(seen.append, label), (stamp, key, seq), hold=True, seq=seq)
     for deliver in inbox.take({POSE: 2, SONAR: 1}):
         deliver()
     assert seen == ["pose@10", "sonar@20", "pose@30"]
@@ -89,7 +90,7 @@ def test_a_message_given_up_on_at_the_start_never_lets_a_later_one_through_early
     assert stats.timeouts == 0  # quiet: expected at the start
     seen: list[int] = []
     for seq in (0, 1, 2):  # 0 and 1 were slow, 2 belongs to the next step
-        inbox.arrived(POSE, lambda seq=seq: seen.append(seq), (seq, POSE, seq), hold=True, seq=seq)
+        inbox.arrived(POSE, partial(seen.append, seq), (seq, POSE, seq), hold=True, seq=seq)
     for deliver in inbox.take({POSE: 2}):
         deliver()
     assert seen == [0, 1]
