@@ -408,6 +408,7 @@ def evaluate(
         str | None, typer.Option(help="a Dask scheduler (tcp://HOST:8786) to run on; needs magellan[cluster]")
     ] = None,
     timeout: Annotated[float, typer.Option(help="wall-clock limit of one run, s")] = 1800.0,
+    markdown: Annotated[Path | None, typer.Option(help="also write the summary as Markdown tables here")] = None,
 ) -> None:
     """Run the mission on every course (and seed) in lockstep; a table, a PNG, and the failures by cause."""
     from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn  # noqa: PLC0415
@@ -443,6 +444,8 @@ def evaluate(
             console.print(
                 f"  {row['course']} seed {row['seed']}: {row['cause']} ({row['reason']}): {ev.report_command(row)}"
             )
+    if markdown is not None:
+        markdown.write_text(ev.summary_markdown(summary, rows))
     console.print(f"results in {results}, figure in {figure}")
     short = ev.below(summary, thresholds)
     if short:

@@ -409,3 +409,33 @@ def summary_table(summary: Summary) -> Any:
     for cause, count in summary.causes.items():
         table.add_row(f"failed: {cause}", str(count))
     return table
+
+
+def summary_markdown(summary: Summary, rows: list[dict[str, Any]]) -> str:
+    """The summary and the per-kind rates as Markdown tables (for the README's last figures)."""
+
+    def ratio(value: float | None) -> str:
+        return "-" if value is None else f"{value:.2f}x"
+
+    lines = [
+        "| figure | value |",
+        "|---|---|",
+        f"| runs | {summary.runs} |",
+        f"| destination touched | {summary.destination_rate:.1%} |",
+        f"| all cones touched | {summary.all_cones_rate:.1%} |",
+        f"| no collision | {summary.collision_free_rate:.1%} |",
+        f"| score / ideal, median | {ratio(summary.ratio_median)} |",
+        f"| score / ideal, p90 | {ratio(summary.ratio_p90)} |",
+        f"| failures by cause | {', '.join(f'{c} {n}' for c, n in summary.causes.items()) or 'none'} |",
+        "",
+        "| kind | runs | destination | all cones | no collision | score / ideal, median |",
+        "|---|---|---|---|---|---|",
+    ]
+    for kind in sorted({row["kind"] for row in rows}):
+        chosen = [row for row in rows if row["kind"] == kind]
+        part = summarise(chosen)
+        lines.append(
+            f"| {kind} | {part.runs} | {part.destination_rate:.0%} | {part.all_cones_rate:.0%} | "
+            f"{part.collision_free_rate:.0%} | {ratio(part.ratio_median)} |"
+        )
+    return "\n".join(lines) + "\n"
