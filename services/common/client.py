@@ -20,8 +20,8 @@ class Stepper(Protocol):
     lockstep: bool
     current_step_ns: int | None
 
-    def learn(self, counts: dict[str, int]) -> None:
-        """Take the callee's published counts from a reply."""
+    def learn(self, counts: dict[str, int], *, absorb: bool = False) -> None:
+        """Take the callee's published counts from a reply (``absorb``: and hand over what it sent until then)."""
         ...
 
 
@@ -35,10 +35,13 @@ class ServiceClient:
         robot: str = keys.DEFAULT_ROBOT,
         caller: str = "client",
         stepper: Stepper | None = None,
+        absorb: bool = False,
     ) -> None:
-        """``stepper``: the calling node, whose requests then take part in lockstep (``Node.client``)."""
+        """``stepper``: the calling node, whose requests then take part in lockstep (``Node.client``);
+        ``absorb``: in lockstep, what the callee published before it replied is handed to the caller's
+        callbacks as the reply arrives, as it would have been in a free-running run."""
         self.session, self.robot, self.caller = session, robot, caller
-        self.stepper = stepper
+        self.stepper, self.absorb = stepper, absorb
 
     def _first_reply(self, selector: str, payload: bytes | None, timeout_s: float) -> tuple[bytes, bool]:
         stepper = self.stepper
@@ -56,7 +59,8 @@ class ServiceClient:
             if reply.ok is not None:
                 if stepper is not None and reply.ok.attachment is not None:
                     with contextlib.suppress(DecodeError):  # not a lockstep reply: nothing to learn
-                        stepper.learn(decode(reply.ok.attachment.to_bytes(), LockstepNote).published)
+                        stepper.learn(decode(reply.ok.attachment.to_bytes(), LockstepNote).published,
+                                      absorb=self.absorb)  # fmt: skip
                 return reply.ok.payload.to_bytes(), True
             if reply.err is not None:
                 return reply.err.payload.to_bytes(), False

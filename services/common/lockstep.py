@@ -125,12 +125,15 @@ class Inbox:
             for key in missing:
                 self.given_up[key] = max(self.given_up.get(key, 0), published[key])
 
-    def take(self, published: dict[str, int]) -> list[Callable[[], None]]:
-        """The deliveries this step makes (see the class), in their fixed order."""
+    def take(self, published: dict[str, int], *, listed_only: bool = False) -> list[Callable[[], None]]:
+        """The deliveries this step makes (see the class), in their fixed order; ``listed_only``: only on the
+        keys ``published`` names (what an action's reply reports its callee sent)."""
         chosen: list[tuple[SortKey, Callable[[], None]]] = []
         with self.lock:
             for key, waiting in self.held.items():
                 limit = published.get(key)
+                if limit is None and listed_only:
+                    continue
                 keep: deque[tuple[int, SortKey, Callable[[], None] | None]] = deque()
                 for seq, order, deliver in waiting:
                     if limit is not None and seq >= limit:

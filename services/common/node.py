@@ -419,10 +419,22 @@ class Node:
             merge_counts(counts, self._sent)
         return counts
 
-    def learn(self, counts: dict[str, int]) -> None:
-        """Counts another service reported in an action reply (published before this node's step ends)."""
+    def learn(self, counts: dict[str, int], *, absorb: bool = False) -> None:
+        """Counts another service reported in an action reply (published before this node's step ends);
+        ``absorb``: hand over at once what the callee published before replying (on the calling thread)."""
         with self._sent_lock:
             merge_counts(self._learned, counts)
+        if absorb and self.lockstep:
+            settle(self.inbox, counts, self.subscribed, timeout_s=self.step_timeout_s, stop=self.stop_event,
+                   stats=self.step_stats, what="an action's reply")  # fmt: skip
+            with self._step_lock:
+                for deliver in self.inbox.take(counts, listed_only=True):
+                    deliver()
+
+    def step_guard(self) -> contextlib.AbstractContextManager[Any]:
+        """Hold while a worker handles one input: in lockstep, a step's inputs are then all handed over before
+        any is handled, so what the worker sees queued never depends on timing (a no-op otherwise)."""
+        return self._step_lock if self.lockstep else contextlib.nullcontext()
 
     def idle_when(self, probe: Callable[[], bool]) -> None:
         """Declare a worker's idleness: lockstep ends a step only when every probe says idle."""
@@ -475,9 +487,10 @@ class Node:
                 lambda: self.completed_ns >= step_ns or self.stop_event.is_set(), timeout=self.step_timeout_s
             )
 
-    def client(self, caller: str | None = None) -> ServiceClient:
-        """A client for other services' actions whose requests take part in lockstep."""
-        return ServiceClient(self.session, robot=self.robot, caller=caller or self.name, stepper=self)
+    def client(self, caller: str | None = None, *, absorb: bool = False) -> ServiceClient:
+        """A client for other services' actions whose requests take part in lockstep (``absorb``: see
+        ``ServiceClient``)."""
+        return ServiceClient(self.session, robot=self.robot, caller=caller or self.name, stepper=self, absorb=absorb)
 
     # ------------------------------------------------------------------ actions and conditions
 
@@ -583,7 +596,7 @@ class Node:
             if self.lockstep and step_ns is not None:
                 self._wait_for_step(step_ns)
             try:
-                with self._step_lock:
+                with self.step_guard():
                     self._actions_running += 1
                     try:
                         reply = self._run_action(query)

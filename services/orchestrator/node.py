@@ -65,7 +65,7 @@ class Orchestrator:
     def __init__(self, node: Node, settings: OrchestratorSettings, spec: FsmSpec, library: Library) -> None:
         self.node, self.settings, self.spec = node, settings, spec
         self.machine = Machine(spec, library.thresholds, condition_defaults())
-        self.client = node.client(NAME)
+        self.client = node.client(NAME, absorb=True)  # a module's conditions come with its action's reply
         self.events: queue.Queue[tuple[str, Any]] = queue.Queue()
         self.state_pub = node.publisher(keys.FSM_STATE)
         self.transition_pub = node.publisher(keys.FSM_TRANSITION)
@@ -261,7 +261,8 @@ class Orchestrator:
             except queue.Empty:
                 continue
             try:
-                self._handle(kind, value)
+                with self.node.step_guard():
+                    self._handle(kind, value)
             finally:
                 self.events.task_done()
 

@@ -6,10 +6,11 @@ import threading
 import time
 from functools import partial
 
+from schemas import keys
 from services.common.clock import SimClock, TimerSet
 from services.common.lockstep import Inbox, KeyFilter, StepStats, merge_counts, settle
 
-POSE, SONAR, CLI = "magellan/bruce/state/pose", "magellan/bruce/sensors/sonar", "magellan/bruce/sensors/buttons"
+POSE, SONAR, CLI = keys.POSE.key(), keys.SONAR.key(), keys.BUTTONS.key()
 
 
 def test_a_step_hands_over_only_what_was_published_before_it_in_a_fixed_order() -> None:
@@ -53,7 +54,7 @@ def test_a_key_no_participant_declares_is_handed_over_at_the_next_step() -> None
 def test_settle_waits_for_messages_in_flight_and_gives_up_on_lost_ones_once() -> None:
     inbox, stats, stop = Inbox(), StepStats(), threading.Event()
     wanted = KeyFilter()
-    wanted.add("magellan/bruce/state/*")
+    wanted.add(keys.POSE.pattern())
 
     def late() -> None:
         time.sleep(0.05)
@@ -85,7 +86,7 @@ def test_a_message_given_up_on_at_the_start_never_lets_a_later_one_through_early
     or merely slow); a slow one arriving afterwards must not make room for a message of a later step."""
     inbox, stats, stop = Inbox(), StepStats(), threading.Event()
     wanted = KeyFilter()
-    wanted.add("magellan/bruce/**")
+    wanted.add(keys.POSE.pattern())
     settle(inbox, {POSE: 2}, wanted, timeout_s=0.01, stop=stop, stats=stats, what="first", quiet=True)
     assert stats.timeouts == 0  # quiet: expected at the start
     seen: list[int] = []
