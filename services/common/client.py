@@ -20,6 +20,10 @@ class Stepper(Protocol):
     lockstep: bool
     current_step_ns: int | None
 
+    def published_counts(self) -> dict[str, int]:
+        """What the node has sent and learned of, per key (a request carries it to the callee)."""
+        ...
+
     def learn(self, counts: dict[str, int], *, absorb: bool = False) -> None:
         """Take the callee's published counts from a reply (``absorb``: and hand over what it sent until then)."""
         ...
@@ -47,7 +51,7 @@ class ServiceClient:
         stepper = self.stepper
         note = None
         if stepper is not None and stepper.lockstep and stepper.current_step_ns is not None:
-            note = encode(LockstepNote(step_ns=stepper.current_step_ns))
+            note = encode(LockstepNote(step_ns=stepper.current_step_ns, published=stepper.published_counts()))
         replies = self.session.get(
             selector,
             payload=payload,

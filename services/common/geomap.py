@@ -144,18 +144,23 @@ class LocalTangent:
         return cls(origin, (north_m - south_m) / (2 * step), (east_m - west_m) / (2 * step))
 
     def to_geodetic(self, x: float, y: float) -> tuple[float, float]:
-        """(latitude, longitude) of ENU (x, y)."""
+        """(latitude, longitude) of ENU (x, y); the longitude in [-180, 180) across the antimeridian."""
         return (
             self.origin.latitude_deg + y / self.metres_per_deg_lat,
-            self.origin.longitude_deg + x / self.metres_per_deg_lon,
+            wrap_longitude(self.origin.longitude_deg + x / self.metres_per_deg_lon),
         )
 
     def to_enu(self, latitude_deg: float, longitude_deg: float) -> tuple[float, float]:
-        """ENU (x, y) of a WGS84 position."""
+        """ENU (x, y) of a WGS84 position (the short way round the antimeridian)."""
         return (
-            (longitude_deg - self.origin.longitude_deg) * self.metres_per_deg_lon,
+            wrap_longitude(longitude_deg - self.origin.longitude_deg) * self.metres_per_deg_lon,
             (latitude_deg - self.origin.latitude_deg) * self.metres_per_deg_lat,
         )
+
+
+def wrap_longitude(degrees: float) -> float:
+    """A longitude (or a difference of two) in [-180, 180)."""
+    return (degrees + 180.0) % 360.0 - 180.0
 
 
 def load_map(path: Path | str, origin: GeoPoint) -> GeoMap:

@@ -425,11 +425,16 @@ class Node:
         with self._sent_lock:
             merge_counts(self._learned, counts)
         if absorb and self.lockstep:
-            settle(self.inbox, counts, self.subscribed, timeout_s=self.step_timeout_s, stop=self.stop_event,
-                   stats=self.step_stats, what="an action's reply")  # fmt: skip
-            with self._step_lock:
-                for deliver in self.inbox.take(counts, listed_only=True):
-                    deliver()
+            self._absorb(counts, "an action's reply")
+
+    def _absorb(self, counts: dict[str, int], what: str) -> None:
+        """Hand over now the held messages ``counts`` says were sent (an action's causes or effects)."""
+        early = self.step_stats.steps < FIRST_STEPS  # before the start: what was sent before we subscribed
+        settle(self.inbox, counts, self.subscribed, timeout_s=0.2 if early else self.step_timeout_s,
+               stop=self.stop_event, stats=self.step_stats, what=what, quiet=early)  # fmt: skip
+        with self._step_lock:
+            for deliver in self.inbox.take(counts, listed_only=True):
+                deliver()
 
     def step_guard(self) -> contextlib.AbstractContextManager[Any]:
         """Hold while a worker handles one input: in lockstep, a step's inputs are then all handed over before
@@ -578,11 +583,11 @@ class Node:
         else:
             query.reply_err(payload, encoding=zenoh.Encoding.APPLICATION_JSON)
 
-    def _step_of(self, query: zenoh.Query) -> int | None:
+    def _note_of(self, query: zenoh.Query) -> LockstepNote | None:
         if query.attachment is None:
             return None
         try:
-            return decode(query.attachment.to_bytes(), LockstepNote).step_ns
+            return decode(query.attachment.to_bytes(), LockstepNote)
         except DecodeError:
             self.counters.add("rejected.action_attachment")
             return None
@@ -592,9 +597,11 @@ class Node:
             query = self._action_queue.get()
             if query is None:
                 return
-            step_ns = self._step_of(query)
-            if self.lockstep and step_ns is not None:
-                self._wait_for_step(step_ns)
+            note = self._note_of(query)
+            if self.lockstep and note is not None and note.step_ns is not None:
+                self._wait_for_step(note.step_ns)
+                # what the caller had seen when it asked (a route it was told of) is seen here before the action
+                self._absorb(note.published, f"the request for {str(query.key_expr).rsplit('/', 1)[-1]}")
             try:
                 with self.step_guard():
                     self._actions_running += 1
@@ -697,7 +704,7 @@ class Node:
         self._threads.append(thread)
 
     def run(self, *, install_signals: bool = True) -> int:
-        """Serve until SIGINT, SIGTERM or ``stop()``; returns the process exit code (0)."""
+        """Serve until SIGINT, SIGTERM or ``stop()``; returns the process exit code (0; 1 if a worker died)."""
         if install_signals:
 
             def handle(signum: int, _frame: FrameType | None) -> None:
@@ -723,7 +730,8 @@ class Node:
         self.systemd.ready(f"serving as {self.name} of {self.robot}")
         self.timers.run(self.stop_event)
         self.systemd.stopping()
-        return 0
+        failed = [name for name in self.counters.snapshot() if name.startswith("errors.worker.")]
+        return 1 if failed else 0  # a worker that died is a failure the launcher or systemd must see
 
     def _watchdog_ping(self, _now: int) -> None:
         if all(thread.is_alive() for thread in self._threads):

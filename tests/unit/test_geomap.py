@@ -69,3 +69,14 @@ def test_shipped_maps_are_what_make_maps_draws(tmp_path) -> None:
         drawn = cv2.imread(str(tmp_path / f"{spec.name}.png"), cv2.IMREAD_GRAYSCALE)
         assert np.array_equal(shipped, drawn), spec.name
         assert (MAPS / f"{spec.name}.toml").read_text() == (tmp_path / f"{spec.name}.toml").read_text()
+
+
+def test_the_local_tangent_goes_the_short_way_round_the_antimeridian() -> None:
+    from schemas.files import GeoPoint  # noqa: PLC0415
+    from services.common.geomap import LocalTangent  # noqa: PLC0415
+
+    tangent = LocalTangent.at(GeoPoint(latitude_deg=-17.0, longitude_deg=179.9995))
+    lat, lon = tangent.to_geodetic(120.0, 5.0)  # 120 m east: across the line
+    assert -180.0 <= lon < -179.99
+    x, y = tangent.to_enu(lat, lon)
+    assert abs(x - 120.0) < 1e-6 and abs(y - 5.0) < 1e-6
