@@ -66,16 +66,27 @@ class RunSpec:
 
 
 def find_courses(paths: Iterable[Path]) -> list[Path]:
-    """Course files among ``paths`` (folders are searched for ``*.toml`` that are courses, not map sidecars)."""
+    """Course files among ``paths`` (folders are searched for ``*.toml`` that are courses, not map sidecars).
+
+    A folder's courses come in the order they were generated (their seed), so the kinds alternate and an
+    evaluation cut short still covers every kind."""
     found: list[Path] = []
     for path in paths:
         if path.is_dir():
-            found += sorted(p for p in path.glob("*.toml") if p.is_file())
+            found += sorted((p for p in path.glob("*.toml") if p.is_file()), key=_generation_order)
         elif path.is_file():
             found.append(path)
         else:
             raise FileNotFoundError(f"{path}: no such course file or folder")
     return found
+
+
+def _generation_order(path: Path) -> tuple[int, str]:
+    try:
+        reference = load_file(path, Course).reference
+    except ValueError:
+        return (2**62, path.name)  # not a course: its own error comes when it runs
+    return (reference.seed if reference else 2**61, path.name)
 
 
 def run_one(spec: RunSpec) -> dict[str, Any]:
