@@ -35,5 +35,5 @@ services:
   simulator:
     image: magellan:latest
     command: ["python", "-m", "services.simulator", "--mode", "client", "--connect", "tcp/router:7447", "--course", "/app/services/simulator/courses/robogames.toml", "--speed", "1", "--seed", "1", "--set", "simulator.lockstep=false"]
-    restart: "on-failure"
+    restart: "no"
     depends_on: [router, orchestrator]
