@@ -14,7 +14,7 @@ services:
     depends_on: [router]
   planner:
     image: magellan:latest
-    command: ["python", "-m", "services.planner", "--mode", "client", "--connect", "tcp/router:7447", "--course", "/app/services/simulator/courses/robogames.toml", "--clock", "sim", "--set", "planner.seed=1", "--set", "clock.lockstep=false"]
+    command: ["python", "-m", "services.planner", "--mode", "client", "--connect", "tcp/router:7447", "--course", "/app/services/simulator/courses/robogames.toml", "--clock", "sim", "--set", "planner.seed=1", "--set", "planner.time_limit_s=50", "--set", "clock.lockstep=false"]
     restart: "on-failure"
     depends_on: [router]
   motion:
@@ -29,7 +29,7 @@ services:
     depends_on: [router]
   orchestrator:
     image: magellan:latest
-    command: ["python", "-m", "services.orchestrator", "--mode", "client", "--connect", "tcp/router:7447", "--clock", "sim", "--set", "orchestrator.state_file=/var/lib/magellan/orchestrator-state.json", "--set", "clock.lockstep=false"]
+    command: ["python", "-m", "services.orchestrator", "--mode", "client", "--connect", "tcp/router:7447", "--clock", "sim", "--set", "orchestrator.state_file=/var/lib/magellan/orchestrator-state.json", "--set", "orchestrator.action_timeout_s=60", "--set", "clock.lockstep=false"]
     restart: "on-failure"
     depends_on: [router, localization, planner, motion, vision]
   simulator:

@@ -27,7 +27,10 @@ class PlannerTable(Section):
     )
     planner: str = Field(default="rrt", pattern="^(" + "|".join(PLANNERS) + ")$", description="OMPL planner.")
     time_limit_s: float = Field(
-        default=5.0, gt=0.0, le=60.0, description="Wall-clock safety limit of one plan (the budget is iterations), s."
+        default=2.5,
+        gt=0.0,
+        le=60.0,
+        description="Wall-clock safety limit of one plan (the budget is iterations), s; under the orchestrator's 3 s.",
     )
     iterations: int = Field(
         default=20_000, ge=100, le=10_000_000, description="Samples one attempt may draw: a deterministic budget."
