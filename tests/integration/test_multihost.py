@@ -75,7 +75,7 @@ from services.launch.profile import Profile
 from services.launch.simrun import run
 profile = Profile.model_validate_json(sys.argv[1])
 result = run(Path(sys.argv[2]), speed=6.0, seed=3, timeout_s=240.0, run_dir=Path(sys.argv[3]), profile=profile,
-             launcher_options={"listen": sys.argv[4], "mode": ZenohMode.ROUTER})
+             launcher_options={"listen": sys.argv[4], "mode": ZenohMode.ROUTER}, lockstep=True)
 print(json.dumps(result.as_json()))
 """
 
