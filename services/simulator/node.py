@@ -48,6 +48,31 @@ PUBLISHED = (
 )
 
 
+class Pace:
+    """Holds simulated time to ``speed`` times the wall clock (0: no holding) and logs the rate every 5 s."""
+
+    def __init__(self, speed: float, sim_s: float, *, mode: str = "") -> None:
+        self.speed, self.mode = speed, mode
+        self.restart(sim_s)
+        self.last_report, self.sim_at_report = self.wall0, sim_s
+
+    def restart(self, sim_s: float) -> None:
+        """Count from here (after a pause)."""
+        self.wall0, self.sim0 = time.monotonic(), sim_s
+
+    def keep(self, sim_s: float, stop: threading.Event) -> None:
+        """Wait until the wall clock has caught up with ``sim_s``; report the rate now and then."""
+        if self.speed > 0:
+            ahead = self.wall0 + (sim_s - self.sim0) / self.speed - time.monotonic()
+            if ahead > 0.001:
+                stop.wait(ahead)
+        now = time.monotonic()
+        if now - self.last_report >= 5.0:
+            rate = (sim_s - self.sim_at_report) / (now - self.last_report)
+            log.info("sim time %.1f s, %.1fx real time%s", sim_s, rate, self.mode)
+            self.last_report, self.sim_at_report = now, sim_s
+
+
 class SimulatorRunner:
     """Owns the simulation and paces it: against the wall clock, or in lockstep with the services."""
 
@@ -56,7 +81,6 @@ class SimulatorRunner:
         self.inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
         self.publishers = {spec.template: node.publisher(spec) for spec in PUBLISHED}
         self.paused = threading.Event()
-        self.steps_per_wall_s = 0.0
         self.pressed_start = False
         self.acks: dict[str, StepDone] = {}
         self.absent: set[str] = set()
@@ -98,24 +122,15 @@ class SimulatorRunner:
         if self.sim.settings.lockstep:
             self.run_lockstep(stop)
             return
-        wall0, sim0 = time.monotonic(), self.sim.t_s
-        last_report, steps_at_report = wall0, 0
+        pace = Pace(self.speed, self.sim.t_s)
         while not stop.is_set():
             if self.paused.is_set():
                 stop.wait(0.05)
-                wall0, sim0 = time.monotonic(), self.sim.t_s
+                pace.restart(self.sim.t_s)
                 continue
             self._drain()
             self._step()
-            if self.speed > 0:
-                ahead = wall0 + (self.sim.t_s - sim0) / self.speed - time.monotonic()
-                if ahead > 0.001:
-                    stop.wait(ahead)
-            now = time.monotonic()
-            if now - last_report >= 5.0:
-                rate = (self.sim.steps - steps_at_report) * self.sim.dt / (now - last_report)
-                log.info("sim time %.1f s, %.1fx real time", self.sim.t_s, rate)
-                last_report, steps_at_report = now, self.sim.steps
+            pace.keep(self.sim.t_s, stop)
 
     # ------------------------------------------------------------------ lockstep (services/common/lockstep.py)
 
@@ -160,12 +175,11 @@ class SimulatorRunner:
         log.info("lockstep with %s (%g s steps)", ", ".join(sorted(participants)) or "nobody", table.lockstep_period_s)
         per_step = max(1, round(table.lockstep_period_s / self.sim.dt))
         merged: dict[str, int] = {}
-        wall0, sim0 = time.monotonic(), self.sim.t_s
-        last_report, sim_at_report = wall0, self.sim.t_s
+        pace = Pace(self.speed, self.sim.t_s, mode=" (lockstep)")
         while not stop.is_set():
             if self.paused.is_set():
                 stop.wait(0.05)
-                wall0, sim0 = time.monotonic(), self.sim.t_s
+                pace.restart(self.sim.t_s)
                 continue
             first = node.step_stats.steps < FIRST_STEPS
             settle(node.inbox, merged, node.subscribed, timeout_s=0.2 if first else 2.0, stop=stop,
@@ -184,15 +198,7 @@ class SimulatorRunner:
             )  # fmt: skip
             merged = self._await_acks(participants, t_ns, stop)
             node.step_stats.steps += 1
-            if self.speed > 0:
-                ahead = wall0 + (self.sim.t_s - sim0) / self.speed - time.monotonic()
-                if ahead > 0.001:
-                    stop.wait(ahead)
-            now = time.monotonic()
-            if now - last_report >= 5.0:
-                log.info("sim time %.1f s, %.1fx real time (lockstep)", self.sim.t_s,
-                         (self.sim.t_s - sim_at_report) / (now - last_report))  # fmt: skip
-                last_report, sim_at_report = now, self.sim.t_s
+            pace.keep(self.sim.t_s, stop)
 
 
 def build(node: Node, settings: SimulatorSettings) -> None:
