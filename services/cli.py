@@ -304,7 +304,7 @@ def report(
 def plan_offline(
     course: Annotated[Path | None, typer.Option(help="course file (default: the built-in course)")] = None,
     output: Annotated[Path, typer.Option("-o", "--output", help="PNG to draw the plan to")] = Path("plan.png"),
-    planner: Annotated[str, typer.Option(help="rrt, rrtconnect, rrtstar or informed_rrtstar")] = "rrt",
+    planner: Annotated[str, typer.Option(help="astar, rrt, rrtconnect, rrtstar or informed_rrtstar")] = "astar",
 ) -> None:
     """Plan the course off-line (cone order, each leg) and draw map, configuration space, trees and route."""
     # imported here: OMPL and OpenCV would slow every other command's start

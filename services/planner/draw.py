@@ -27,10 +27,16 @@ def render(
     start: Point | None = None,
     scale: int | None = None,
 ) -> np.ndarray:
-    """A BGR image: obstacles black, their inflation shaded, the local layer dark red, trees, routes, cones."""
+    """A BGR image: obstacles black, the footprint's inflation shaded, the soft clearance cost as a lighter
+    shade that fades with it, the local layer dark red, trees, routes, cones."""
     rows, cols = costmap.free.shape
     scale = scale or max(1, min(4, 1600 // max(rows, cols)))
     image = np.full((rows, cols, 3), 255, np.uint8)
+    weight = costmap.clearance.weight
+    if weight > 0.0:  # white where a metre costs 1, toward the inflation's shade where it costs 1 + weight
+        extra = np.clip((np.where(costmap.free, costmap.cost, 1.0) - 1.0) / weight, 0.0, 1.0)[..., None]
+        tint = 255.0 - 0.6 * extra * (255.0 - np.array(INFLATION, np.float32))
+        image = tint.astype(np.uint8)
     image[~costmap.free] = INFLATION
     image[costmap.static] = (0, 0, 0)
     image[costmap.local > 0] = LOCAL

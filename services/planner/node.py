@@ -2,8 +2,10 @@
 
 Plans from the latest pose on ``state/pose`` to a cone, a point, or the
 next cone of the order, and publishes the route as ENU line segments on
-``plan/route``. Obstacles met on the way (``add_obstacle``, from motion)
-go into the local layer and trigger a replan of the current goal.
+``plan/route``. The sonar scans (``sensors/sonar``) mark and clear the local
+obstacle layer; obstacles motion reports (``add_obstacle``) are marked too
+and trigger a replan of the current goal. ``clear_obstacles`` forgets the
+layer; ``skip_cone`` gives up a bonus cone (never the destination).
 """
 
 from __future__ import annotations
@@ -23,15 +25,14 @@ from schemas import keys
 from schemas.base import Point2
 from schemas.catalog import AddObstacle, PlanRoute, SetMap
 from schemas.files import GeoPoint, Mission, load_mission
-from schemas.messages import PoseWithCovariance, Route, Segment
+from schemas.messages import PoseWithCovariance, Route, Segment, SonarScan
 from services.common.errors import ActionError, StartupError
 from services.common.geomap import GeoMap, geodetic_to_enu, load_course, load_map
 from services.common.node import Node
 from services.common.service import Flag, service_main
-from services.planner.costmap import CostMap
 from services.planner.order import Order, Target, best_order
-from services.planner.planning import PlanFailure, Point, plan
-from services.planner.settings import PlannerSettings, PlannerTable
+from services.planner.planning import Plan, PlanFailure, Point, plan, plan_local
+from services.planner.settings import PlannerSettings, PlannerTable, costmap_for
 
 NAME = "planner"
 CONE_CLEARANCE_M = 1.5
@@ -54,11 +55,12 @@ class Progress:
     targets: list[Target]
     order: Order | None = None
     done: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
 
     def next_cone(self) -> str | None:
         if self.order is None:
             return None
-        left = [name for name in self.order.cones if name not in self.done]
+        left = [name for name in self.order.cones if name not in self.done and name not in self.skipped]
         return left[0] if left else None
 
 
@@ -85,10 +87,11 @@ class Planner:
     def __init__(self, node: Node, table: PlannerTable) -> None:
         self.node, self.table = node, table
         self.origin, geomap, mission = load_world(table)
-        self.costmap = CostMap(geomap, table.robot_radius_m + table.margin_m)
+        self.costmap = costmap_for(table, geomap)
         self.mission = Progress(self._targets(mission)) if mission else Progress([])
         self.pose: PoseWithCovariance | None = None
         self.goal: tuple[str | None, Point] | None = None
+        self.route: list[Point] = []
         self.lock = threading.Lock()
         self.route_pub = node.publisher(keys.ROUTE)
         self.route_ready = node.raises("route_ready")
@@ -101,6 +104,29 @@ class Planner:
             x, y = geodetic_to_enu(cone.position.latitude_deg, cone.position.longitude_deg, self.origin)
             out.append(Target(cone.name, (x, y), cone.multiplier))
         return out
+
+    def now_s(self) -> float:
+        return self.node.clock.now_ns() / 1e9
+
+    def on_sonar(self, scan: SonarScan) -> None:
+        """Mark and clear the local layer along the scan's rays (not the cones: the sonar sees them too)."""
+        if self.pose is None:
+            return
+        p = self.pose
+        yaw = p.orientation.yaw_rad()
+        cones = [t.position for t in self.mission.targets]
+        with self.lock:
+            self.costmap.layer.scan((p.position_m.x, p.position_m.y, yaw), scan.ranges_m, scan.angles_rad,
+                                    scan.max_range_m, self.now_s(), offset_m=self.table.sonar_offset_m,
+                                    ignore=cones, ignore_m=CONE_CLEARANCE_M)  # fmt: skip
+
+    def _berth(self) -> None:
+        """The soft cost's berth from the pose's uncertainty (the larger horizontal standard deviation)."""
+        if self.pose is None:
+            return
+        c = self.pose.pose_covariance
+        sigma = math.sqrt(max(c[0], c[7], 0.0))
+        self.costmap.set_berth(min(self.table.max_berth_m, self.table.berth_per_sigma * sigma))
 
     def start_point(self) -> Point:
         if self.pose is None:
@@ -133,19 +159,30 @@ class Planner:
 
     # ------------------------------------------------------------------ planning
 
+    def _plan(self, start: Point, goal: Point) -> Plan:
+        table = self.table
+        self._berth()
+        local = int(self.costmap.local.sum())
+        result = plan_local(self.costmap, start, goal, self.now_s(), recent_s=table.obstacle_recent_s,
+                            planner=table.planner, time_limit_s=table.time_limit_s, attempts=table.attempts,
+                            seed=table.seed, iterations=table.iterations,
+                            start_tolerance_m=table.start_tolerance_m)  # fmt: skip
+        if int(self.costmap.local.sum()) < local:
+            self.node.counters.add("plans_past_old_marks")
+        return result
+
     def plan_to(self, name: str | None, goal: Point) -> dict[str, JsonValue]:
         self.route_ready.publish(False)
         self.goal = (name, goal)
         start = self.start_point()
         try:
-            result = plan(self.costmap, start, goal, planner=self.table.planner, time_limit_s=self.table.time_limit_s,
-                          attempts=self.table.attempts, seed=self.table.seed, iterations=self.table.iterations,
-                          start_tolerance_m=self.table.start_tolerance_m)  # fmt: skip
+            result = self._plan(start, goal)
         except PlanFailure as error:
             self.no_route.publish(True, detail=f"{error.code}: {error}"[:512])
             self.node.counters.add(f"plan_failures.{error.code}")
             raise
         points = result.waypoints
+        self.route = list(points)
         segments = [
             Segment(start=Point2(x_m=a[0], y_m=a[1]), end=Point2(x_m=b[0], y_m=b[1]))
             for a, b in itertools.pairwise(points)
@@ -195,9 +232,13 @@ class Planner:
                 self.node.counters.add("obstacles_ignored_at_cones")
                 return {"added": False, "replanned": False, "reason": f"the sonar met cone {target.name}"}
         with self.lock:
-            if not self.costmap.add_obstacle(params.x_m, params.y_m, params.radius_m):
+            if not self.costmap.add_obstacle(params.x_m, params.y_m, params.radius_m, self.now_s()):
                 raise ActionError(f"({params.x_m:.1f}, {params.y_m:.1f}) m is off the map", code="off_map")
             self.node.counters.add("obstacles_added")
+            if self.route and all(self.costmap.segment_free(a, b) for a, b in itertools.pairwise(self.route)):
+                # the route still clears it (a post of the gate the route goes through, seen a little off)
+                self.node.counters.add("obstacles_off_the_route")
+                return {"added": True, "replanned": False, "reason": "the route keeps clear of it"}
             if self.table.replan_on_obstacle and self.goal is not None:
                 try:
                     result = self.plan_to(*self.goal)
@@ -216,10 +257,33 @@ class Planner:
             self.complete.update(following is None)
             return {"done": current, "next": following}
 
+    def clear_obstacles(self, _params: Any) -> dict[str, JsonValue]:
+        """Forget the local layer (a recovery: what the sonar saw may have been a person who walked on)."""
+        with self.lock:
+            marked = int(self.costmap.local.sum())
+            self.costmap.clear_local()
+            self.node.counters.add("local_layer_cleared")
+            return {"cleared_cells": marked}
+
+    def skip_cone(self, _params: Any) -> dict[str, JsonValue]:
+        """Give up the current cone of the order if it is a bonus cone; the destination is never skipped."""
+        with self.lock:
+            self.ensure_order()
+            current = self.mission.next_cone()
+            if current is None:
+                raise ActionError("every cone of the order is done", code="mission_complete")
+            target = next(t for t in self.mission.targets if t.name == current)
+            if target.multiplier is None:
+                raise ActionError(f"{current} is the destination: it is never skipped", code="destination")
+            self.mission.skipped.append(current)
+            self.node.counters.add("cones_skipped")
+            log.warning("skipping bonus cone %s", current)
+            return {"skipped": current, "next": self.mission.next_cone()}
+
     def set_map(self, params: SetMap) -> dict[str, JsonValue]:
         with self.lock:
             geomap = load_map(Path(params.path), self.origin)
-            self.costmap = CostMap(geomap, self.table.robot_radius_m + self.table.margin_m)
+            self.costmap = costmap_for(self.table, geomap)
             self.mission.order = None
             return {"rows": geomap.shape[0], "cols": geomap.shape[1], "metres_per_pixel": geomap.metres_per_pixel}
 
@@ -232,11 +296,14 @@ def build(node: Node, settings: PlannerSettings) -> None:
         planner.pose = message
 
     node.subscribe(keys.POSE, on_pose, in_order=True)
+    node.subscribe(keys.SONAR, planner.on_sonar, in_order=True)
     node.serve("set_map", planner.set_map)
     node.serve("plan_route", planner.plan_route)
     node.serve("replan", planner.replan)
     node.serve("add_obstacle", planner.add_obstacle)
     node.serve("next_cone", planner.next_cone)
+    node.serve("clear_obstacles", planner.clear_obstacles)
+    node.serve("skip_cone", planner.skip_cone)
     planner.complete.publish(False)
     planner.route_ready.publish(False)
     log.info("map %dx%d px at %.2f m, %d cones, planner %s", *planner.costmap.free.shape[::-1],
@@ -245,7 +312,7 @@ def build(node: Node, settings: PlannerSettings) -> None:
 
 FLAGS = {
     "--course": Flag("planner.course", str, "course file: map, origin and cones"),
-    "--planner": Flag("planner.planner", str, "rrt, rrtconnect, rrtstar or informed_rrtstar"),
+    "--planner": Flag("planner.planner", str, "astar, rrt, rrtconnect, rrtstar or informed_rrtstar"),
 }
 
 

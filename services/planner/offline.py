@@ -6,11 +6,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from services.common.geomap import geodetic_to_enu, load_course
-from services.planner.costmap import CostMap
 from services.planner.draw import render, write
 from services.planner.order import Order, Target, best_order
 from services.planner.planning import Plan, PlanFailure, plan
-from services.planner.settings import PlannerTable
+from services.planner.settings import PlannerTable, costmap_for
 
 
 @dataclass(frozen=True)
@@ -24,7 +23,7 @@ class OfflinePlan:
 def plan_course(course_path: Path, table: PlannerTable, output: Path | None) -> OfflinePlan:
     """Order the cones from the course's start, plan each leg with its tree, and draw it all to ``output``."""
     course, geomap = load_course(course_path)
-    costmap = CostMap(geomap, table.robot_radius_m + table.margin_m)
+    costmap = costmap_for(table, geomap)
     targets = []
     for cone in course.mission.cones:
         x, y = geodetic_to_enu(cone.position.latitude_deg, cone.position.longitude_deg, course.origin)

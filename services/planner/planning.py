@@ -1,4 +1,5 @@
-"""Route planning on the configuration space with OMPL (paper Section 5.5): RRT by default.
+"""Route planning on the configuration space: a grid A* on the soft clearance cost by default, the paper's
+OMPL RRT (Section 5.5) and its relatives on request.
 
 One call plans one leg, start to goal, in the ENU plane:
 
@@ -11,8 +12,16 @@ One call plans one leg, start to goal, in the ENU plane:
 2. If start and goal lie in different connected components of the free
    space, no planner can succeed: ``no_path`` at once, without spending the
    time limit.
-3. A straight line that is free is the route (the optimum, no sampling).
-4. Otherwise the named OMPL planner (``rrt``, ``rrtconnect``, ``rrtstar``,
+3. ``astar`` (the default): A* over the 8-connected grid of free pixels, each
+   move priced by its length times the soft cost of the pixel it enters
+   (``CostMap.cost``), with the octile distance as heuristic (admissible:
+   no pixel costs less than 1 per metre), in C (python-tcod). Complete on the
+   grid and optimal for that cost; the same map and ends give the same route
+   on any machine. The pixel path is then shortened by line-of-sight
+   shortcuts that do not raise its cost (``shortcut``), so the route is
+   any-angle where the way is open and keeps its berth where it is not.
+4. For the OMPL planners, a straight line that is free is the route (the
+   optimum, no sampling). Otherwise the named OMPL planner (``rrt``, ``rrtconnect``, ``rrtstar``,
    ``informed_rrtstar``) runs with a Python validity checker on the
    configuration space, ``attempts`` times, each within ``iterations``
    samples (a deterministic budget: with a seed, the same map and ends give
@@ -34,7 +43,12 @@ import itertools
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
+import cv2
+import numpy as np
+import tcod.path
+from numpy.typing import NDArray
 from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
@@ -44,12 +58,24 @@ from services.planner.costmap import CostMap
 
 ou.setLogLevel(ou.LOG_WARN)
 
-PLANNERS = {
+GRID = "astar"
+OMPL_PLANNERS = {
     "rrt": og.RRT,
     "rrtconnect": og.RRTConnect,
     "rrtstar": og.RRTstar,
     "informed_rrtstar": og.InformedRRTstar,
 }
+PLANNERS = (GRID, *OMPL_PLANNERS)
+COST_UNITS = 16
+"""Integer units per unit of soft cost in the grid search (python-tcod's costs are integers)."""
+GREED = COST_UNITS
+"""The heuristic's weight: COST_UNITS makes it the octile distance at the least cost per metre (admissible)."""
+CARDINAL, DIAGONAL = 100, 141
+COARSE = 2
+"""The first pass searches a grid this many pixels to a cell."""
+CORRIDOR = 3
+"""The second pass searches the pixels within this many coarse cells of the first pass's path."""
+"""A straight and a diagonal move, in hundredths of a pixel."""
 Point = tuple[float, float]
 GOAL_BIAS = 0.2
 """Of RRT's samples, the share drawn at the goal (OMPL's default 0.05; more gives straighter first paths)."""
@@ -178,7 +204,7 @@ def plan(
     start: Point,
     goal: Point,
     *,
-    planner: str = "rrt",
+    planner: str = GRID,
     time_limit_s: float = 1.0,
     keep_tree: bool = False,
     seed: int | None = None,
@@ -193,11 +219,172 @@ def plan(
     goal = _endpoint(costmap, goal, GoalInObstacle, "goal")
     if not _same_component(costmap, start, goal):
         raise NoPath("no free path connects start and goal on this map (they lie in different free regions)")
+    if planner == GRID:
+        return _grid(costmap, start, goal)
     if costmap.segment_free(start, goal):
         return Plan([start, goal], planner, 0.0, 0.0, path_length([start, goal]))
     if seed is not None:
         _seed_once(seed)
     return _ompl(costmap, start, goal, planner, time_limit_s, keep_tree, attempts, iterations)
+
+
+def plan_local(costmap: CostMap, start: Point, goal: Point, now_s: float, *, recent_s: float, **options: Any) -> Plan:
+    """Plan on the map and the local layer as of ``now_s``; when the layer closes a way the map has open, plan
+    again with only the marks the sonar saw in the last ``recent_s``: the local layer never seals a passage
+    unless the sonar keeps seeing it closed. ``options`` go to ``plan``."""
+    costmap.refresh(now_s)
+    try:
+        return plan(costmap, start, goal, **options)
+    except NoPath:
+        if not costmap.refresh(now_s, recent_s):
+            raise
+        return plan(costmap, start, goal, **options)
+
+
+def _units(costmap: CostMap) -> NDArray[np.int32]:
+    """The soft cost in the search's integer units (0: not free), once per change of the cost."""
+    cached = costmap.cache.get("units")
+    if cached is not None and cached[0] == costmap.version:
+        return cached[1]  # type: ignore[no-any-return]
+    units = np.where(costmap.free, np.rint(COST_UNITS * np.minimum(costmap.cost, 1000.0)), 0).astype(np.int32)
+    costmap.cache["units"] = (costmap.version, units)
+    return units
+
+
+def _coarse(costmap: CostMap) -> NDArray[np.int32]:
+    """The units on a grid COARSE times coarser, optimistic: a coarse cell is free if any of its pixels is,
+    at the least cost among them. A path that exists on the pixels exists here (the search's first pass)."""
+    cached = costmap.cache.get("coarse")
+    if cached is not None and cached[0] == costmap.version:
+        return cached[1]  # type: ignore[no-any-return]
+    units = _units(costmap)
+    k = COARSE
+    rows, cols = -(-units.shape[0] // k) * k, -(-units.shape[1] // k) * k
+    padded = np.zeros((rows, cols), np.int32)
+    padded[: units.shape[0], : units.shape[1]] = units
+    blocks = padded.reshape(rows // k, k, cols // k, k).swapaxes(1, 2).reshape(rows // k, cols // k, k * k)
+    masked = np.where(blocks > 0, blocks, np.iinfo(np.int32).max)
+    coarse = masked.min(axis=2)
+    coarse = np.where(coarse == np.iinfo(np.int32).max, 0, coarse * k).astype(np.int32)
+    costmap.cache["coarse"] = (costmap.version, coarse)
+    return coarse
+
+
+def _search(
+    units: NDArray[np.int32] | tcod.path.SimpleGraph, s: tuple[int, int], g: tuple[int, int], greed: int
+) -> NDArray[np.intp]:
+    """A* from s to g over ``units`` (or a graph built from them); the cells of the path, both ends included."""
+    graph = units if isinstance(units, tcod.path.SimpleGraph) else _graph_of(units, greed)
+    finder = tcod.path.Pathfinder(graph)
+    finder.add_root(s)
+    finder.resolve(g)
+    return np.asarray(finder.path_to(g), dtype=np.intp)
+
+
+def _graph_of(units: NDArray[np.int32], greed: int) -> tcod.path.SimpleGraph:
+    return tcod.path.SimpleGraph(cost=units, cardinal=CARDINAL, diagonal=DIAGONAL, greed=greed)
+
+
+def _grid(costmap: CostMap, start: Point, goal: Point) -> Plan:
+    began = time.perf_counter()
+    s, g = costmap.pixel(*start), costmap.pixel(*goal)
+    assert s is not None and g is not None  # both free (moved there by _endpoint)
+    units = _units(costmap)
+    cells = _in_corridor(costmap, units, s, g)
+    if len(cells) == 0:  # the coarse pass was too optimistic (a diagonal squeeze): the whole grid
+        cells = _search(units, s, g, GREED)
+    solve_s = time.perf_counter() - began
+    if len(cells) == 0:  # cannot happen after the component check; kept as a typed failure, not a crash
+        raise NoPath("the grid search found no path between start and goal")
+    began = time.perf_counter()
+    points = _cells_to_points(costmap, cells, start, goal)
+    raw = path_length(points)
+    waypoints = shortcut(costmap, points)
+    return Plan(waypoints, GRID, solve_s, time.perf_counter() - began, raw)
+
+
+def _in_corridor(
+    costmap: CostMap, units: NDArray[np.int32], s: tuple[int, int], g: tuple[int, int]
+) -> NDArray[np.intp]:
+    """Coarse to fine: A* on the coarse grid, then on the pixels within CORRIDOR coarse cells of its path."""
+    k = COARSE
+    coarse = _coarse(costmap)
+    cached = costmap.cache.get("coarse_graph")
+    if cached is None or cached[0] != costmap.version:
+        cached = (costmap.version, _graph_of(coarse, GREED * k))
+        costmap.cache["coarse_graph"] = cached
+    path = _search(cached[1], (s[0] // k, s[1] // k), (g[0] // k, g[1] // k), GREED * k)
+    if len(path) == 0:
+        return path
+    # the band round the coarse path, on the pixels, cropped to its bounding box
+    r0, c0 = np.maximum(path.min(axis=0) - CORRIDOR, 0)
+    r1, c1 = np.minimum(path.max(axis=0) + CORRIDOR + 1, coarse.shape)
+    band = np.zeros((r1 - r0, c1 - c0), np.uint8)
+    band[path[:, 0] - r0, path[:, 1] - c0] = 1
+    band = cv2.dilate(band, np.ones((2 * CORRIDOR + 1, 2 * CORRIDOR + 1), np.uint8))
+    fine = np.repeat(np.repeat(band, k, axis=0), k, axis=1)
+    window = units[r0 * k : r1 * k, c0 * k : c1 * k]
+    fine = fine[: window.shape[0], : window.shape[1]]
+    cells = _search(np.where(fine > 0, window, 0).astype(np.int32), (s[0] - r0 * k, s[1] - c0 * k),
+                    (g[0] - r0 * k, g[1] - c0 * k), GREED)  # fmt: skip
+    return cells + np.array([r0 * k, c0 * k]) if len(cells) else cells
+
+
+def _rows_cols(costmap: CostMap, xy: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    cols = np.clip(np.floor((xy[:, 0] - costmap.corner_east) / costmap.mpp).astype(np.int64), 0, costmap.cols - 1)
+    rows = np.clip(np.floor((costmap.corner_north - xy[:, 1]) / costmap.mpp).astype(np.int64), 0, costmap.rows - 1)
+    return rows, cols
+
+
+def _cells_to_points(costmap: CostMap, cells: NDArray[np.intp], start: Point, goal: Point) -> list[Point]:
+    xs = costmap.corner_east + (cells[:, 1] + 0.5) * costmap.mpp
+    ys = costmap.corner_north - (cells[:, 0] + 0.5) * costmap.mpp
+    points = list(zip(xs.tolist(), ys.tolist(), strict=True))
+    if len(points) == 1:
+        return [start, goal]
+    return [start, *points[1:-1], goal]
+
+
+def shortcut(costmap: CostMap, points: list[Point]) -> list[Point]:
+    """Any-angle shortcuts that do not raise the cost: from each kept point, jump to the farthest later point
+    whose straight segment is free and costs no more than the path it replaces (galloping, then bisection);
+    the grid's staircase becomes straight lines and the berth the soft cost bought is kept."""
+    if len(points) <= 2:
+        return list(points)
+    xy = np.asarray(points)
+    steps = np.hypot(*np.diff(xy, axis=0).T)
+    rows, cols = _rows_cols(costmap, xy[1:])
+    cumulative = np.concatenate(([0.0], np.cumsum(steps * costmap.cost[rows, cols]))).tolist()
+    slack = 0.25 * costmap.mpp
+
+    def ok(i: int, j: int) -> bool:
+        if not costmap.segment_free(points[i], points[j]):
+            return False
+        return bool(costmap.segment_cost(points[i], points[j]) <= (cumulative[j] - cumulative[i]) * 1.001 + slack)
+
+    last = len(points) - 1
+    out = [points[0]]
+    i = 0
+    while i < last:
+        good, step = i + 1, 1
+        bad = None
+        while good < last:
+            candidate = min(last, i + 2 * step)
+            if ok(i, candidate):
+                good, step = candidate, 2 * step
+            else:
+                bad = candidate
+                break
+        if bad is not None:
+            while bad - good > 1:
+                mid = (good + bad) // 2
+                if ok(i, mid):
+                    good = mid
+                else:
+                    bad = mid
+        out.append(points[good])
+        i = good
+    return out
 
 
 class _SegmentValidator(ob.MotionValidator):  # type: ignore[misc]
@@ -261,7 +448,7 @@ def _ompl(
     a[0], a[1] = start
     b[0], b[1] = goal
     setup.setStartAndGoalStates(a, b, costmap.mpp)
-    chosen = PLANNERS[planner](info)
+    chosen = OMPL_PLANNERS[planner](info)
     if hasattr(chosen, "setGoalBias"):
         chosen.setGoalBias(GOAL_BIAS)
     setup.setPlanner(chosen)
@@ -285,7 +472,9 @@ def _ompl(
         length = path.length()
         simplifier.reduceVertices(path)
         simplifier.partialShortcutPath(path)
-        candidate = string_pull(costmap, [start, *[(s[0], s[1]) for s in path.getStates()][1:-1], goal])
+        # the path ends within a pixel of the goal: keep its last state too, so no segment is one OMPL never checked
+        states = [(s[0], s[1]) for s in path.getStates()]
+        candidate = string_pull(costmap, [start, *states[1:], goal] if states[-1] != goal else [start, *states[1:]])
         simplify_s_used += time.perf_counter() - began
         if best is None or path_length(candidate) < path_length(best):
             best, raw_length = candidate, length

@@ -13,10 +13,11 @@ from services.planner.costmap import CostMap
 from services.planner.offline import plan_course
 from services.planner.order import Target, best_order
 from services.planner.planning import GoalInObstacle, NoPath, StartInObstacle, Timeout, path_length, plan
-from services.planner.settings import PlannerTable
+from services.planner.settings import PlannerTable, costmap_for
 from services.simulator.settings import COURSES
 
 ORIGIN = GeoPoint(latitude_deg=37.0, longitude_deg=-122.0)
+MPP = 0.25
 
 
 def field(rows: int = 200, cols: int = 200, mpp: float = 0.25) -> np.ndarray:
@@ -85,7 +86,7 @@ def test_every_typed_failure() -> None:
     with pytest.raises(NoPath, match="different free regions"):
         plan(CostMap(geomap(image), 0.75), (10.0, 40.0), (40.0, 40.0))
     with pytest.raises(Timeout):
-        plan(costmap, (10.0, 40.0), (40.0, 40.0), time_limit_s=1e-6, attempts=1)
+        plan(costmap, (10.0, 40.0), (40.0, 40.0), planner="rrt", time_limit_s=1e-6, attempts=1)
     # beside a wall (in the inflation only) the start moves to free space instead of failing
     near = plan(costmap, (23.9, 40.0), (10.0, 40.0))
     assert costmap.is_free(*near.waypoints[0]) and math.dist(near.waypoints[0], (23.9, 40.0)) < 1.0
@@ -137,3 +138,31 @@ def test_the_shipped_courses_plan_off_line_and_draw(tmp_path) -> None:
         assert found.order.cones[-1] == destination
         assert all(path_length(p.waypoints) > 0 for _, p in found.legs)
         assert out.stat().st_size > 5000
+
+
+# OMPL takes one seed per process, before its first random number: the tests that sample come last in this file,
+# and no earlier file samples, so the gap tests above see the same random sequence whatever else runs.
+
+
+def serpentine(gap_m: float = 1.5, pitch_m: float = 3.0, turns: int = 8, width_m: float = 40.0) -> GeoMap:
+    """Walls every ``pitch_m`` with a ``gap_m`` gap at alternate ends: a long corridor with tight turns."""
+    rows, cols = round((turns + 1) * pitch_m / MPP), round(width_m / MPP)
+    image = np.full((rows, cols), 255, np.uint8)
+    gap = round(gap_m / MPP)
+    for k in range(1, turns + 1):
+        r = round(k * pitch_m / MPP)
+        image[r - 1 : r + 1, :] = 0
+        span = slice(cols - gap - 4, cols - 4) if k % 2 else slice(4, 4 + gap)
+        image[r - 1 : r + 1, span] = 255
+    return geomap(image, MPP)
+
+
+def test_a_leg_rrt_times_out_on_is_solved_by_the_grid_planner() -> None:
+    maze = serpentine()
+    start, goal = (20.0, maze.shape[0] * MPP - 1.5), (20.0, 1.5)
+    same_space = CostMap(maze, PlannerTable().robot_radius_m)  # RRT on the very same configuration space, no soft cost
+    with pytest.raises(Timeout):
+        plan(same_space, start, goal, planner="rrt", seed=7, attempts=2, iterations=20_000, time_limit_s=30.0)
+    result = plan(costmap_for(PlannerTable(), maze), start, goal)
+    assert result.length_m > 8 * 30.0, "the whole serpentine, every turn"
+    assert all(same_space.segment_free(a, b) for a, b in zip(result.waypoints, result.waypoints[1:], strict=False))
