@@ -105,6 +105,31 @@ def _short_of_the_end(points: list[Point], standoff_m: float) -> list[Point]:
 
 
 @dataclass
+class Hysteresis:
+    """A flag with hysteresis in depth and in time: it rises once the input has stayed at or above ``rise_at``
+    for ``rise_s``, and falls once it has stayed at or below ``fall_at`` for ``fall_s``; in between it keeps its
+    value. A rover threading a gate, its zone grazed by the posts, does not flip the flag at every pass."""
+
+    rise_at: float
+    fall_at: float
+    rise_s: float
+    fall_s: float
+    active: bool = False
+    since: float | None = None
+
+    def update(self, value: float, now_s: float) -> bool:
+        toward = value <= self.fall_at if self.active else value >= self.rise_at
+        if not toward:
+            self.since = None
+        elif self.since is None:
+            self.since = now_s
+        if toward and self.since is not None and now_s - self.since >= (self.fall_s if self.active else self.rise_s):
+            self.active = not self.active
+            self.since = None
+        return self.active
+
+
+@dataclass
 class SonarHealth:
     """Finds rangers that cannot be right and reads each as its nearest good neighbours see (the smaller
     reading of the good rangers within 25 degrees of its bearing; nothing when there is none): a phantom wall
@@ -178,6 +203,9 @@ class MotionCore:
         self.v_r = self.omega_r = 0.0
         self.cruise = t.cruise_mps
         self.deformed = False
+        d = table.dvz
+        self.obstacle = Hysteresis(d.detect_depth_m, 0.0, d.detect_s, d.release_s)
+        """What obstacle_detected and obstacle_cleared report (the deformation with hysteresis)."""
         self.avoiding = False
         self.turn_side = 1.0
         self.clear_since: float | None = None
@@ -320,6 +348,7 @@ class MotionCore:
                 keep.append(max_range if d < max_range and math.dist(hit, goal) < self.table.dvz.goal_ignore_m else d)
             ranges = keep
         f, sigma, intrusions = deformation(ranges, angles, self.zone(angles))
+        self.obstacle.update(max(intrusions, default=0.0), now_s)
         if f > 0.0:
             self.deformed = True
             self.clear_since = None

@@ -28,6 +28,8 @@ from services.motion.core import Mode, MotionCore, Pose
 from services.motion.settings import MotionSettings, MotionTable
 
 NAME = "motion"
+REPORT_RADIUS_M = 0.15
+"""An obstacle reported to the planner is a mark this big where the sonar hit: the planner adds the footprint."""
 log = logging.getLogger(__name__)
 
 
@@ -159,7 +161,7 @@ class Motion:
             if not fresh and self.core.mode is not Mode.IDLE:
                 self.node.counters.add("stale_pose_steps")
             output = self.core.step(now, pose, dt)
-            mode, deformed, stalled = self.core.mode, self.core.deformed, self.core.stalled
+            mode, obstacle, stalled = self.core.mode, self.core.obstacle.active, self.core.stalled
             off_route = self.core.off_route_m(pose) if pose else None
         left, right = (0.0, 0.0) if self.estop else (output.left_rps, output.right_rps)
         self.out.put(WheelSpeedCommand(header=self.node.header(frame_id="base_link"), left_rps=left, right_rps=right))
@@ -177,7 +179,7 @@ class Motion:
             c["backed_up"].publish(True)
             c["backed_up"].publish(False)
         # the pair changes in the order that leaves no instant with both active (the FSM reacts to each event)
-        if deformed:
+        if obstacle:
             c["obstacle_cleared"].update(False)
             c["obstacle_detected"].update(True)
         else:
@@ -214,7 +216,7 @@ class Motion:
             except queue.Empty:
                 continue
             try:
-                client.call("planner", "add_obstacle", {"x_m": x, "y_m": y, "radius_m": 0.5}, timeout_s=5.0)
+                client.call("planner", "add_obstacle", {"x_m": x, "y_m": y, "radius_m": REPORT_RADIUS_M}, timeout_s=5.0)
                 self.node.counters.add("obstacles_reported")
             except (ActionFailed, ActionUnavailable) as error:
                 self.node.counters.add("obstacle_reports_failed")

@@ -32,7 +32,16 @@ class Dvz(Section):
     front_m: float = Field(default=1.2, gt=0.0, description="Undeformed zone straight ahead at rest, m.")
     front_per_mps: float = Field(default=0.8, ge=0.0, description="Extra zone ahead per m/s of speed, s.")
     side_m: float = Field(default=0.45, gt=0.0, description="Undeformed zone abeam, m.")
-    clear_s: float = Field(default=1.0, gt=0.0, description="Undeformed this long: obstacle_cleared.")
+    clear_s: float = Field(
+        default=1.0, gt=0.0, description="Undeformed this long: the avoidance ends, a new segment starts."
+    )
+    detect_depth_m: float = Field(
+        default=0.15, ge=0.0, description="obstacle_detected needs an intrusion at least this deep into the zone, m."
+    )
+    detect_s: float = Field(default=0.5, ge=0.0, description="... held this long, s.")
+    release_s: float = Field(
+        default=2.5, gt=0.0, description="obstacle_cleared needs the zone whole (no intrusion) this long, s."
+    )
     relax_s: float = Field(
         default=1.0, gt=0.0, description="Time constant with which the deformed velocities return to the nominal."
     )

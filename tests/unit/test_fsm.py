@@ -86,6 +86,9 @@ def test_the_default_mission_is_valid() -> None:
         "obstacle_avoidance",
         "short_approach",
         "back_off",
+        "recovery",
+        "bump_recovery",
+        "skip_cone",
         "finish",
     }
     assert [name for name, state in spec.states.items() if state.final] == ["finish"]
