@@ -7,9 +7,9 @@ Earth; a start pose; one destination and 0-4 bonus cones at least
 rover; unmapped obstacles (people, carts, benches, barriers, bins), some of
 them on the shortest route; terrain patches. The kinds:
 
-- ``campus``: buildings in blocks, hedges and walls between them with 2-4 m
+- ``campus``: buildings in blocks, hedges and walls between them with 1.5-4 m
   gaps;
-- ``sports``: fenced enclosures entered through 2-4 m gates, the cones often
+- ``sports``: fenced enclosures entered through 1.5-4 m gates, the cones often
   inside;
 - ``open``: an open field with scattered trees;
 - ``competition``: a cleared area with a few structures.
@@ -123,8 +123,8 @@ def _campus(rng: np.random.Generator, origin: GeoPoint, name: str, scale: float)
                 continue  # a lawn instead of a building
             w, h = float(rng.uniform(12.0, block - 6.0)), float(rng.uniform(12.0, block - 6.0))
             spec.boxes.append((bx, by, bx + w, by + h))
-            # a hedge or wall from the building across the street, with a gap of 2-4 m
-            gap = float(rng.uniform(2.0, 4.0))
+            # a hedge or wall from the building across the street, with a gap of 1.5-4 m
+            gap = float(rng.uniform(1.5, 4.0))
             if rng.random() < 0.6:
                 y = by + h / 2
                 x0, x1 = bx + w, min(xr[1] - 1.0, bx + block + 12.0)
@@ -159,7 +159,7 @@ def _sports(rng: np.random.Generator, origin: GeoPoint, name: str, scale: float)
                 spec.walls.append((ax, ay, bx, by, 0.3))
                 continue
             length = math.hypot(bx - ax, by - ay)
-            gate = float(rng.uniform(2.0, 4.0))
+            gate = float(rng.uniform(1.5, 4.0))
             at = float(rng.uniform(3.0, length - gate - 3.0)) / length
             g0 = (ax + (bx - ax) * at, ay + (by - ay) * at)
             g1 = (ax + (bx - ax) * (at + gate / length), ay + (by - ay) * (at + gate / length))

@@ -93,3 +93,29 @@ def test_the_whole_stack_runs_on_the_gateway_with_emulated_hardware(tmp_path: Pa
     assert "opened http://127.0.0.1" in gateway_log  # the camera came through OpenCV
     # the functional services ran on the wall clock, as on the robot
     assert "clock wall" in (run_dir / "localization.log").read_text()
+
+
+@pytest.mark.timeout(420)
+def test_a_1_5_m_gate_is_planned_and_driven(tmp_path: Path) -> None:
+    """Issue 16: the only way to the destination is a 1.5 m gate in a fence across the field (0.6 m of free
+    configuration space for the rover's footprint): the planner routes through it, and the rover drives it."""
+    course = COURSES / "tight_gate.toml"
+    done = subprocess.run(
+        [str(MAGELLAN), "sim", "--course", str(course), "--json", "--seed", "3", "--timeout", "360",
+         "--run-dir", str(tmp_path / "run")],
+        cwd=ROOT, capture_output=True, text=True, timeout=400,
+    )  # fmt: skip
+    assert done.stdout.strip(), done.stderr[-3000:]
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    print({k: result[k] for k in ("destination_touched", "elapsed_s", "collisions", "wall_s")})
+    assert done.returncode == 0 and result["destination_touched"] and result["final_state"] == "finish", result
+    crossings = []
+    with Path(result["recording"]).open("rb") as stream:
+        for _schema, _channel, message in make_reader(stream).iter_messages(topics=[keys.ROUTE.key()]):
+            for segment in json.loads(message.data)["segments"]:
+                (x0, y0), (x1, y1) = (segment["start"]["x_m"], segment["start"]["y_m"]), (
+                    segment["end"]["x_m"], segment["end"]["y_m"])  # fmt: skip
+                if (x0 - 19.875) * (x1 - 19.875) < 0:
+                    crossings.append(y0 + (y1 - y0) * (19.875 - x0) / (x1 - x0))
+    assert crossings, "a route crossed the fence"
+    assert all(5.25 + 0.45 <= y <= 6.75 - 0.45 for y in crossings), f"every route through the gate: {crossings}"

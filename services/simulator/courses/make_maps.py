@@ -72,6 +72,7 @@ class MapSpec:
 
 SAN_MATEO = GeoPoint(latitude_deg=37.547600, longitude_deg=-122.302300, altitude_m=5.0)
 BRASILIA = GeoPoint(latitude_deg=-15.763500, longitude_deg=-47.872200, altitude_m=1050.0)
+VALENCIA = GeoPoint(latitude_deg=39.469900, longitude_deg=-0.376300, altitude_m=15.0)
 
 SPECS = [
     # RoboGames ground, after the paper's simulated test (Figs. 21-22): halls, a car park wall, trees.
@@ -98,6 +99,14 @@ SPECS = [
         boxes=[(15.0, 2.0, 35.0, 28.0), (15.0, -18.0, 35.0, -2.0)],
     ),
     MapSpec("hidden_obstacle", SAN_MATEO, (-15.0, 50.0), (-25.0, 25.0), trees=[(20.0, 15.0, 1.0)]),
+    # a fence across the whole field at x = 20 m; its only way through is a 1.5 m gate at y = 5.25-6.75 m
+    MapSpec(
+        "tight_gate",
+        VALENCIA,
+        (-15.0, 55.0),
+        (-25.0, 25.0),
+        boxes=[(19.75, -25.0, 20.0, 5.2), (19.75, 7.0, 20.0, 25.0)],  # (the pixels: open at 5.25-6.75 m)
+    ),
 ]
 
 
