@@ -138,6 +138,10 @@ class ObstacleLayer:
         window = self.lifetime_s if within_s is None else min(within_s, self.lifetime_s)
         return self.seen >= now_s - window
 
+    def marked(self) -> int:
+        """How many cells hold a mark (of any age)."""
+        return int(np.isfinite(self.seen).sum())
+
     def clear(self) -> None:
         self.seen[:] = -np.inf
         self.version += 1

@@ -260,10 +260,10 @@ class Planner:
     def clear_obstacles(self, _params: Any) -> dict[str, JsonValue]:
         """Forget the local layer (a recovery: what the sonar saw may have been a person who walked on)."""
         with self.lock:
-            marked = int(self.costmap.local.sum())
+            marked = self.costmap.layer.marked()
             self.costmap.clear_local()
             self.node.counters.add("local_layer_cleared")
-            return {"cleared_cells": marked}
+            return {"cleared_marks": marked}
 
     def skip_cone(self, _params: Any) -> dict[str, JsonValue]:
         """Give up the current cone of the order if it is a bonus cone; the destination is never skipped."""

@@ -269,11 +269,7 @@ class Robot:
         self.feed(self.fsm.condition(service, name, active=active, values={}, now_s=t))
 
     def run(self) -> None:
-        self.feed(self.fsm.start(0.0))
-        self.feed(self.fsm.buttons_pressed(start=True, stop=False, now_s=0.1))
-        self.feed(self.fsm.buttons_pressed(start=False, stop=False, now_s=0.2))
-        self.feed(self.fsm.condition("localization", "origin_set", active=True, values={}, now_s=0.3))
-        self.feed(self.fsm.condition("localization", "pose_valid", active=True, values={}, now_s=0.4))
+        self.begin()
         for _ in range(200):
             if self.fsm.state == "finish":
                 break
@@ -294,11 +290,7 @@ def test_the_mission_recovers_before_it_gives_up_and_never_skips_the_destination
 
 def test_an_unreachable_bonus_cone_is_skipped_and_the_mission_goes_on() -> None:
     robot = Robot(skip_ok=True)
-    robot.feed(robot.fsm.start(0.0))
-    robot.feed(robot.fsm.buttons_pressed(start=True, stop=False, now_s=0.1))
-    robot.feed(robot.fsm.buttons_pressed(start=False, stop=False, now_s=0.2))
-    robot.feed(robot.fsm.condition("localization", "origin_set", active=True, values={}, now_s=0.3))
-    robot.feed(robot.fsm.condition("localization", "pose_valid", active=True, values={}, now_s=0.4))
+    robot.begin()
     while "planner.skip_cone" not in robot.ran and robot.now < 200:
         robot.now += 1.0
         robot.feed(robot.fsm.tick(robot.now))
