@@ -278,7 +278,10 @@ def _search(
     finder = tcod.path.Pathfinder(graph)
     finder.add_root(s)
     finder.resolve(g)
-    return np.asarray(finder.path_to(g), dtype=np.intp)
+    cells = np.asarray(finder.path_to(g), dtype=np.intp)
+    if len(cells) == 0 or tuple(cells[0]) != tuple(s):  # unreachable: tcod gives the goal alone
+        return np.zeros((0, 2), np.intp)
+    return cells
 
 
 def _graph_of(units: NDArray[np.int32], greed: int) -> tcod.path.SimpleGraph:

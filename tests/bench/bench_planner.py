@@ -16,7 +16,8 @@ with the service's sample budget and seed.
 The reference: the grid optimum, the shortest 8-connected path on the
 footprint's configuration space (uniform cost, python-tcod), string-pulled on
 that space. For each planner: legs where a path exists, legs planned, length
-over the optimum (median, p90, max, count above 1.05) and planning time
+over the optimum (median, p90, max, count above 1.05), routes that cross an
+obstacle (``bad``: must be 0) and planning time
 (median, p95; p95 of the legs of 200 m or more). Targets (issue 16): every
 leg, at most 1.05x on every route, at most 100 ms p95 for a 300 m leg.
 """
@@ -58,7 +59,7 @@ def grid_optimum(costmap: CostMap, start: Point, goal: Point) -> list[Point] | N
     finder = tcod.path.Pathfinder(_uniform(costmap))
     finder.add_root(s)
     cells = finder.path_to(g)
-    if len(cells) == 0:
+    if len(cells) == 0 or tuple(cells[0]) != s:  # unreachable: tcod gives the goal alone
         return None
     points = [costmap.centre(int(r), int(c)) for r, c in cells[1:-1]]
     return string_pull(costmap, [start, *points, goal])
@@ -80,6 +81,7 @@ class Case:
 class Figures:
     exists: int = 0
     ok: int = 0
+    invalid: int = 0
     times: list[float] = field(default_factory=list)
     long_times: list[float] = field(default_factory=list)
     ratios: list[float] = field(default_factory=list)
@@ -178,6 +180,11 @@ def main() -> int:
                     print(f"    {name} failed on {label}: {error.code}", file=sys.stderr)
                     continue
                 spent = time.perf_counter() - t0
+                waypoints = result.waypoints
+                if not all(costmap.segment_free(a, b) for a, b in itertools.pairwise(waypoints)):
+                    print(f"    {name} on {label}: a route through an obstacle", file=sys.stderr)
+                    fig.invalid += 1
+                    continue
                 fig.ok += 1
                 fig.times.append(spent)
                 if case.optimum >= 200.0:
@@ -195,13 +202,13 @@ def main() -> int:
     print(f"bench_planner: {args.maps} generated maps ({', '.join(KINDS)}; scale {args.scale:g}, seeds {SEED}+) "
           f"and the shipped courses, {legs_total} legs; reference: 8-connected grid optimum on the footprint "
           f"({PlannerTable().robot_radius_m} m)")  # fmt: skip
-    print(f"{'planner':10s} {'exists':>6s} {'ok':>5s} {'med ms':>7s} {'p95 ms':>7s} {'p95>=200m':>9s} "
+    print(f"{'planner':10s} {'exists':>6s} {'ok':>5s} {'bad':>4s} {'med ms':>7s} {'p95 ms':>7s} {'p95>=200m':>9s} "
           f"{'ratio med':>9s} {'p90':>6s} {'max':>6s} {'>1.05':>5s}  worst")  # fmt: skip
     for name in names:
         f = figures[name]
         over = sum(r > 1.05 for r in f.ratios)
         median_ms = 1000 * statistics.median(f.times) if f.times else math.nan
-        print(f"{name:10s} {f.exists:6d} {f.ok:5d} {median_ms:7.1f} {1000 * pct(f.times, 95):7.1f} "
+        print(f"{name:10s} {f.exists:6d} {f.ok:5d} {f.invalid:4d} {median_ms:7.1f} {1000 * pct(f.times, 95):7.1f} "
               f"{1000 * pct(f.long_times, 95):9.1f} {pct(f.ratios, 50):9.3f} {pct(f.ratios, 90):6.3f} "
               f"{max(f.ratios, default=math.nan):6.3f} {over:5d}  {f.worst}")  # fmt: skip
     return 0

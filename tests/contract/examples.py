@@ -83,7 +83,7 @@ EXAMPLES: dict[type[Model], Model] = {
             messages.Segment(start=Point2(x_m=10, y_m=0), end=Point2(x_m=10, y_m=10)),
         ],
         goal_id="c1",
-        planner="rrt",
+        planner="astar",
         length_m=20.0,
     ),
     messages.WheelSpeedCommand: messages.WheelSpeedCommand(header=H, left_rps=3.0, right_rps=-3.0),

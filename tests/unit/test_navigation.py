@@ -102,6 +102,20 @@ def test_the_grid_planner_threads_a_gate_of_1_5_m_that_the_hard_inflation_closes
         plan(rrt, start, goal, planner="rrt")
 
 
+def test_a_wall_the_coarse_pass_cannot_see_sends_the_search_to_the_whole_grid() -> None:
+    """A wall one pixel thick on an odd column is invisible on the 2x2 coarse grid (each coarse cell keeps a
+    free pixel): the coarse path goes straight through, its band holds no path, and the search falls back to
+    the whole grid, which finds the way round through the wall's one gap, 9 m up."""
+    image = np.full((80, 80), 255, np.uint8)
+    image[:, 41] = 0
+    image[2:4, 41] = 255  # the gap, near the top
+    costmap = CostMap(geomap(image), 0.1)
+    start, goal = (5.0, 2.0), (15.0, 2.0)
+    result = plan(costmap, start, goal)
+    assert max(y for _, y in result.waypoints) > 18.0, "up to the gap and back down"
+    assert all(costmap.segment_free(a, b) for a, b in zip(result.waypoints, result.waypoints[1:], strict=False))
+
+
 def test_the_same_map_and_ends_give_the_same_route() -> None:
     rng = np.random.default_rng(4)
     image = np.full((400, 400), 255, np.uint8)
