@@ -228,6 +228,10 @@ class Motion:
 
     def follow_route(self, params: Speed) -> dict[str, JsonValue]:
         self.conditions["route_done"].publish(False)
+        # the distance from the old route no longer holds: without this, the FSM's strayed rule that sent it to
+        # plan again fires again as the new route is taken, and again, in a loop within one step
+        self.conditions["strayed_from_route"].publish(False)
+        self.last_strayed = (0.0, -math.inf)
         self._forget_target()
         with self.lock:
             if self.estop:

@@ -35,9 +35,25 @@ def test_the_service_drives_the_simulated_robot_along_a_route(hub: Hub) -> None:
                     for a, b in itertools.pairwise(ROUTE)]  # fmt: skip
         hub.session.put(keys.ROUTE.key(robot=hub.robot),
                         encode(Route(header=Header(stamp_ns=0), segments=segments, length_m=29.0)))  # fmt: skip
+        far = [Segment(start=Point2(x_m=40.0, y_m=40.0), end=Point2(x_m=50.0, y_m=40.0))]
+        hub.session.put(keys.ROUTE.key(robot=hub.robot),
+                        encode(Route(header=Header(stamp_ns=0), segments=far, length_m=10.0)))  # fmt: skip
         time.sleep(0.3)
+        hub.client.call("motion", "follow_route", {"speed_mps": 0.2}, timeout_s=5)
+
+        def strayed(after: int, active: bool) -> bool:
+            events = [decode(p, ConditionEvent) for _k, p in conditions[after:]]
+            return any(e.condition == "strayed_from_route" and e.active is active for e in events)
+
+        wait_for(lambda: strayed(0, True), timeout_s=10, what="strayed_from_route (a route 50 m away)")
+        hub.session.put(keys.ROUTE.key(robot=hub.robot),
+                        encode(Route(header=Header(stamp_ns=0), segments=segments, length_m=29.0)))  # fmt: skip
+        time.sleep(0.3)
+        before = len(conditions)
         reply = hub.client.call("motion", "follow_route", {"speed_mps": 1.0}, timeout_s=5)
         assert reply.result["segments"] == 2
+        # taking a new route clears strayed_from_route at once (the FSM would otherwise plan again, and again)
+        wait_for(lambda: strayed(before, False), timeout_s=2, what="strayed_from_route cleared")
 
         def done() -> bool:
             events = [decode(p, ConditionEvent) for _k, p in conditions]
