@@ -347,6 +347,7 @@ class MotionCore:
                 hit = (pose[0] + d * math.cos(pose[2] + beta), pose[1] + d * math.sin(pose[2] + beta))
                 keep.append(max_range if d < max_range and math.dist(hit, goal) < self.table.dvz.goal_ignore_m else d)
             ranges = keep
+        ranges = self._off_the_way(ranges, angles, max_range, pose)
         f, sigma, intrusions = deformation(ranges, angles, self.zone(angles))
         self.obstacle.update(max(intrusions, default=0.0), now_s)
         if f > 0.0:
@@ -364,6 +365,34 @@ class MotionCore:
             elif now_s - self.clear_since >= self.table.dvz.clear_s:
                 self.deformed = False
         return f, sigma
+
+    def _off_the_way(self, ranges: list[float], angles: list[float], max_range: float, pose: Pose) -> list[float]:
+        """Returns from what the way keeps clear of read as nothing (beyond the paper): while the robot is on
+        its route (within ``on_route_m``, not avoiding), a return further than ``corridor_m`` from the route
+        ahead and further than ``near_m`` from the robot does not deform the zone: the posts of a gate the
+        route goes through the middle of, the fence either side of it, a wall the planner's berth keeps off.
+        The route and the returns are placed with the same estimate, so this holds whatever the localization
+        error: a post the robot's true path passes close to is as close to the route. Anything on the way,
+        near the robot, or met while off the route deforms the zone as Eq. 12 has it."""
+        d = self.table.dvz
+        if d.corridor_m <= 0.0 or self.segment is None or self.avoiding:
+            return ranges
+        ahead = [self.segment[0], self.segment[1], *self.waypoints[self.next_index + 1 :]]
+
+        def from_route(p: Point) -> float:
+            return min(distance_to_segment(p, a, b) for a, b in itertools.pairwise(ahead))
+
+        if from_route((pose[0], pose[1])) > d.on_route_m:
+            return ranges
+        out = []
+        for r, beta in zip(ranges, angles, strict=True):
+            if d.near_m < r < max_range:
+                hit = (pose[0] + r * math.cos(pose[2] + beta), pose[1] + r * math.sin(pose[2] + beta))
+                if from_route(hit) > d.corridor_m:
+                    out.append(max_range)
+                    continue
+            out.append(r)
+        return out
 
     def _follow(self, now_s: float, pose: Pose, dt: float, events: Events) -> tuple[float, float]:
         assert self.segment is not None

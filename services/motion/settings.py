@@ -46,6 +46,16 @@ class Dvz(Section):
         default=1.0, gt=0.0, description="Time constant with which the deformed velocities return to the nominal."
     )
     report_spacing_m: float = Field(default=1.0, gt=0.0, description="Obstacles reported at least this far apart.")
+    corridor_m: float = Field(
+        default=0.6,
+        ge=0.0,
+        description="On the route, returns further than this from the route ahead do not deform the zone "
+        "(0: every return does), m.",
+    )
+    near_m: float = Field(default=0.6, ge=0.0, description="Returns this near the robot always deform it, m.")
+    on_route_m: float = Field(
+        default=0.3, ge=0.0, description="The corridor applies while the robot is this near its route, m."
+    )
     goal_ignore_m: float = Field(
         default=1.2, ge=0.0, description="Sonar returns this near the route's end (the cone) do not deform the zone."
     )

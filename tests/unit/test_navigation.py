@@ -12,7 +12,7 @@ import pytest
 from schemas.files import GeoPoint, MapGeoreference
 from services.common.geomap import GeoMap
 from services.motion.core import Hysteresis, MotionCore
-from services.motion.settings import MotionTable
+from services.motion.settings import Dvz, MotionTable
 from services.orchestrator.checker import Library, check
 from services.orchestrator.fsmfile import read
 from services.orchestrator.machine import Machine, RunAction, Transition
@@ -236,6 +236,48 @@ def test_a_rover_grazing_gate_posts_does_not_chatter() -> None:
             changes, last = changes + 1, core.obstacle.active
         t += 0.05
     assert changes <= 2
+
+
+def between_walls(pose: tuple[float, float, float], angles: list[float], half_width_m: float) -> list[float]:
+    """Sonar ranges from the robot's centre to two walls parallel to the x axis at y = +-half_width_m."""
+    out = []
+    for beta in angles:
+        s = math.sin(pose[2] + beta)
+        wall = half_width_m - pose[1] if s > 0 else -half_width_m - pose[1]
+        out.append(min(6.0, wall / s) if abs(s) > 1e-6 else 6.0)
+    return out
+
+
+def test_returns_from_what_the_route_keeps_clear_of_do_not_deform_the_zone() -> None:
+    """Hedges 0.7 m either side of the route (a 1.4 m way, the planner's route down its middle) intrude into
+    the moving rover's zone; on the route they do not deform it, so no avoidance turns it into one of them.
+    Something on the route ahead still does, and so does everything once the rover is off its route."""
+    angles = [math.radians(a) for a in (-60, -40, -20, 0, 20, 40, 60)]
+
+    def deformed(pose: tuple[float, float, float], extra: dict[int, float] | None = None) -> bool:
+        core = MotionCore(MotionTable())
+        core.set_route([(0.0, 0.0), (30.0, 0.0)])
+        core.follow(pose)
+        core.last_v = 1.0
+        ranges = between_walls(pose, angles, 0.7)
+        for index, r in (extra or {}).items():
+            ranges[index] = r
+        core.on_sonar(ranges, angles, 6.0, pose=pose)
+        core.step(1.0, pose, 0.05)
+        return core.deformed
+
+    on_route = (5.0, 0.0, 0.0)
+    assert min(between_walls(on_route, angles, 0.7)) < 1.2, "the hedges are inside the zone"
+    assert not deformed(on_route)
+    assert deformed(on_route, {3: 1.5}), "a return on the way ahead deforms the zone"
+    assert deformed((5.0, 0.35, 0.0)), "off the route, the hedges count"
+    core = MotionCore(MotionTable(dvz=Dvz(corridor_m=0.0)))
+    core.set_route([(0.0, 0.0), (30.0, 0.0)])
+    core.follow(on_route)
+    core.last_v = 1.0
+    core.on_sonar(between_walls(on_route, angles, 0.7), angles, 6.0, pose=on_route)
+    core.step(1.0, on_route, 0.05)
+    assert core.deformed, "the paper's DVZ (corridor_m = 0) reacts to them"
 
 
 # ---------------------------------------------------------------------------------------- recovery
