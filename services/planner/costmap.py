@@ -36,7 +36,7 @@ class Clearance:
 
     weight: float = 1.0
     """Extra cost per metre at the footprint's edge: 1 doubles the price of a metre there."""
-    scaling_per_m: float = 2.5
+    scaling_per_m: float = 3.0
     """How fast the extra cost decays with clearance, 1/m (Nav2's cost_scaling_factor)."""
     reach_m: float = 1.5
     """Beyond footprint + berth + this, the extra cost is zero."""

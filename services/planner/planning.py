@@ -349,21 +349,23 @@ def _cells_to_points(costmap: CostMap, cells: NDArray[np.intp], start: Point, go
 
 
 def shortcut(costmap: CostMap, points: list[Point]) -> list[Point]:
-    """Any-angle shortcuts that do not raise the cost: from each kept point, jump to the farthest later point
-    whose straight segment is free and costs no more than the path it replaces (galloping, then bisection);
-    the grid's staircase becomes straight lines and the berth the soft cost bought is kept."""
+    """Any-angle shortcuts that keep the berth: from each kept point, jump to the farthest later point whose
+    straight segment is free and whose clearance cost (the part of the cost above 1 a metre) is no more than
+    that of the path it replaces (galloping, then bisection). The grid's staircase becomes straight lines;
+    the length a shortcut saves (up to 8 % of a staircase) never buys a pass closer to a post."""
     if len(points) <= 2:
         return list(points)
     xy = np.asarray(points)
     steps = np.hypot(*np.diff(xy, axis=0).T)
     rows, cols = _rows_cols(costmap, xy[1:])
-    cumulative = np.concatenate(([0.0], np.cumsum(steps * costmap.cost[rows, cols]))).tolist()
-    slack = 0.25 * costmap.mpp
+    cumulative = np.concatenate(([0.0], np.cumsum(steps * (costmap.cost[rows, cols] - 1.0)))).tolist()
+    slack = 0.05 * costmap.mpp
 
     def ok(i: int, j: int) -> bool:
         if not costmap.segment_free(points[i], points[j]):
             return False
-        return bool(costmap.segment_cost(points[i], points[j]) <= (cumulative[j] - cumulative[i]) * 1.001 + slack)
+        extra = costmap.segment_cost(points[i], points[j]) - math.dist(points[i], points[j])
+        return bool(extra <= (cumulative[j] - cumulative[i]) * 1.001 + slack)
 
     last = len(points) - 1
     out = [points[0]]

@@ -33,7 +33,7 @@ class PlannerTable(Section):
         default=1.0, ge=0.0, le=100.0, description="Extra cost per metre at the footprint's edge (1: twice the price)."
     )
     clearance_scaling_per_m: float = Field(
-        default=2.5, gt=0.0, le=50.0, description="Decay of the clearance cost with distance, 1/m."
+        default=3.0, gt=0.0, le=50.0, description="Decay of the clearance cost with distance, 1/m."
     )
     clearance_reach_m: float = Field(
         default=1.5, ge=0.0, le=20.0, description="The clearance cost ends this far beyond footprint and berth, m."
