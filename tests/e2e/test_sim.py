@@ -118,4 +118,6 @@ def test_a_1_5_m_gate_is_planned_and_driven(tmp_path: Path) -> None:
                 if (x0 - 19.875) * (x1 - 19.875) < 0:
                     crossings.append(y0 + (y1 - y0) * (19.875 - x0) / (x1 - x0))
     assert crossings, "a route crossed the fence"
-    assert all(5.25 + 0.45 <= y <= 6.75 - 0.45 for y in crossings), f"every route through the gate: {crossings}"
+    # through the opening (5.25-6.75 m), at least 0.3 m from either post (the footprint, less the half pixel by
+    # which the map's configuration space, measured from pixel centres, is looser than the exact geometry)
+    assert all(5.25 + 0.3 <= y <= 6.75 - 0.3 for y in crossings), f"every route through the gate: {crossings}"
