@@ -240,7 +240,7 @@ def test_lighting_darkens_the_frame(lighting) -> None:
 
 def test_every_shipped_course_loads_and_runs() -> None:
     names = sorted(path.stem for path in COURSES.glob("*.toml"))
-    assert names == ["hidden_obstacle", "narrow_passage", "open_field", "robogames"]
+    assert names == ["hidden_obstacle", "narrow_passage", "open_field", "robogames", "tight_gate"]
     for name in names:
         sim = make(COURSES / f"{name}.toml", camera=True)
         drive(sim, 3.0, 3.0, 0.5)
