@@ -256,7 +256,7 @@ def test_fsm_check_and_graph_from_the_cli(tmp_path: Path) -> None:
         cwd=Path(__file__).resolve().parents[2],
     )
     assert ok.returncode == 0, ok.stderr
-    assert "9 states" in ok.stdout
+    assert "12 states" in ok.stdout
     bad = tmp_path / "bad.fsm"
     bad.write_text(MISSION.replace("+ done\n    halt()\n", "+ done\n    halt()\n+ nowhere\n"))
     refused = subprocess.run([magellan, "fsm", "check", str(bad)], capture_output=True, text=True, timeout=60)
