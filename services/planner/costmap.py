@@ -46,7 +46,38 @@ NO_CLEARANCE = Clearance(weight=0.0)
 
 
 @dataclass
-class ObstacleLayer:
+class Grid:
+    """A north-up grid in the ENU plane: ``shape`` (rows, cols), metres per pixel, the top-left corner."""
+
+    shape: tuple[int, int]
+    mpp: float
+    corner_east: float
+    corner_north: float
+
+    def cell(self, x: float, y: float) -> tuple[int, int] | None:
+        """(row, col) of the pixel holding ENU (x, y), or None off the grid."""
+        col = math.floor((x - self.corner_east) / self.mpp)
+        row = math.floor((self.corner_north - y) / self.mpp)
+        if 0 <= row < self.shape[0] and 0 <= col < self.shape[1]:
+            return row, col
+        return None
+
+    def samples(
+        self, a: tuple[float, float], b: tuple[float, float], spacing_m: float
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """(rows, cols) of points ``spacing_m`` apart along a-b, ends included (possibly off the grid)."""
+        length = math.hypot(b[0] - a[0], b[1] - a[1])
+        t = np.linspace(0.0, 1.0, max(1, math.ceil(length / spacing_m)) + 1)
+        cols = np.floor((a[0] + (b[0] - a[0]) * t - self.corner_east) / self.mpp).astype(np.int64)
+        rows = np.floor((self.corner_north - (a[1] + (b[1] - a[1]) * t)) / self.mpp).astype(np.int64)
+        return rows, cols
+
+    def inside(self, rows: NDArray[np.int64], cols: NDArray[np.int64]) -> NDArray[np.bool_]:
+        return (rows >= 0) & (rows < self.shape[0]) & (cols >= 0) & (cols < self.shape[1])
+
+
+@dataclass
+class ObstacleLayer(Grid):
     """Obstacles the sonar met, on the map's grid: marks, ray-trace clearing, decay (Nav2's obstacle layer).
 
     Each cell holds the last time a sonar return marked it (``-inf``: never, or cleared). A scan marks the
@@ -55,10 +86,6 @@ class ObstacleLayer:
     ``lifetime_s`` is gone; ``occupied(now, within_s)`` gives the cells marked in a recent window.
     """
 
-    shape: tuple[int, int]
-    mpp: float
-    corner_east: float
-    corner_north: float
     lifetime_s: float = 30.0
     clear_short_m: float = 0.3
     seen: NDArray[np.float64] = field(init=False)
@@ -67,36 +94,24 @@ class ObstacleLayer:
     def __post_init__(self) -> None:
         self.seen = np.full(self.shape, -np.inf)
 
-    def _cell(self, x: float, y: float) -> tuple[int, int] | None:
-        col = math.floor((x - self.corner_east) / self.mpp)
-        row = math.floor((self.corner_north - y) / self.mpp)
-        if 0 <= row < self.shape[0] and 0 <= col < self.shape[1]:
-            return row, col
-        return None
-
     def mark(self, x: float, y: float, now_s: float, radius_m: float = 0.0) -> bool:
         """Mark a disc (a single cell for radius 0) as seen occupied at ``now_s``; False if off the map."""
-        where = self._cell(x, y)
+        where = self.cell(x, y)
         if where is None:
             return False
         row, col = where
-        if radius_m <= 0.0:
-            self.seen[row, col] = now_s
-        else:
-            disc = np.zeros(self.shape, np.uint8)
-            cv2.circle(disc, (col, row), max(1, round(radius_m / self.mpp)), 1, thickness=-1)
-            self.seen[disc > 0] = now_s
+        reach = max(1, round(radius_m / self.mpp)) if radius_m > 0.0 else 0
+        r0, c0 = max(0, row - reach), max(0, col - reach)
+        rr, cc = np.ogrid[r0 : min(self.shape[0], row + reach + 1), c0 : min(self.shape[1], col + reach + 1)]
+        window = self.seen[r0 : r0 + rr.shape[0], c0 : c0 + cc.shape[1]]
+        window[(rr - row) ** 2 + (cc - col) ** 2 <= reach**2] = now_s
         self.version += 1
         return True
 
     def clear_ray(self, a: tuple[float, float], b: tuple[float, float]) -> None:
         """Clear the cells the segment a-b crosses (sampled at half a pixel)."""
-        length = math.hypot(b[0] - a[0], b[1] - a[1])
-        steps = max(1, math.ceil(length / (self.mpp / 2)))
-        t = np.linspace(0.0, 1.0, steps + 1)
-        cols = np.floor((a[0] + (b[0] - a[0]) * t - self.corner_east) / self.mpp).astype(np.int64)
-        rows = np.floor((self.corner_north - (a[1] + (b[1] - a[1]) * t)) / self.mpp).astype(np.int64)
-        inside = (rows >= 0) & (rows < self.shape[0]) & (cols >= 0) & (cols < self.shape[1])
+        rows, cols = self.samples(a, b, self.mpp / 2)
+        inside = self.inside(rows, cols)
         rows, cols = rows[inside], cols[inside]
         hit = np.isfinite(self.seen[rows, cols])
         if hit.any():
@@ -169,6 +184,7 @@ class CostMap:
         self.corner_east = self.geomap.corner_east_m
         self.corner_north = self.geomap.corner_north_m
         self.rows, self.cols = self.static.shape
+        self.grid = Grid(self.static.shape, self.mpp, self.corner_east, self.corner_north)
         self.layer = ObstacleLayer(self.static.shape, self.mpp, self.corner_east, self.corner_north, self.lifetime_s)
         self.local: NDArray[np.bool_] = np.zeros(self.static.shape, bool)
         self.version = 0
@@ -211,17 +227,12 @@ class CostMap:
 
     def pixel(self, x: float, y: float) -> tuple[int, int] | None:
         """(row, col) of the pixel holding ENU (x, y), or None off the map."""
-        col = math.floor((x - self.corner_east) / self.mpp)
-        row = math.floor((self.corner_north - y) / self.mpp)
-        if 0 <= row < self.rows and 0 <= col < self.cols:
-            return row, col
-        return None
+        return self.grid.cell(x, y)
 
     def is_free(self, x: float, y: float) -> bool:
         """Whether the robot's centre may be at ENU (x, y)."""
-        col = math.floor((x - self.corner_east) / self.mpp)
-        row = math.floor((self.corner_north - y) / self.mpp)
-        return 0 <= row < self.rows and 0 <= col < self.cols and bool(self.free[row, col])
+        where = self.grid.cell(x, y)
+        return where is not None and bool(self.free[where])
 
     def in_obstacle(self, x: float, y: float) -> bool:
         """Whether ENU (x, y) is inside an obstacle itself (not only its inflation), or off the map."""
@@ -251,27 +262,17 @@ class CostMap:
         """ENU of a pixel's centre."""
         return self.corner_east + (col + 0.5) * self.mpp, self.corner_north - (row + 0.5) * self.mpp
 
-    def _samples(self, a: tuple[float, float], b: tuple[float, float]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-        length = math.hypot(b[0] - a[0], b[1] - a[1])
-        steps = max(1, math.ceil(length / (self.mpp / 3)))
-        t = np.linspace(0.0, 1.0, steps + 1)
-        cols = np.floor((a[0] + (b[0] - a[0]) * t - self.corner_east) / self.mpp).astype(np.int64)
-        rows = np.floor((self.corner_north - (a[1] + (b[1] - a[1]) * t)) / self.mpp).astype(np.int64)
-        return rows, cols
-
     def segment_free(self, a: tuple[float, float], b: tuple[float, float]) -> bool:
         """Whether the straight segment a-b stays in free space (sampled at a third of a pixel)."""
-        rows, cols = self._samples(a, b)
-        inside = (rows >= 0) & (rows < self.rows) & (cols >= 0) & (cols < self.cols)
-        if not inside.all():
+        rows, cols = self.grid.samples(a, b, self.mpp / 3)
+        if not self.grid.inside(rows, cols).all():
             return False
         return bool(self.free[rows, cols].all())
 
     def segment_cost(self, a: tuple[float, float], b: tuple[float, float]) -> float:
         """The soft cost of driving the straight segment a-b (inf if it leaves free space)."""
-        rows, cols = self._samples(a, b)
-        inside = (rows >= 0) & (rows < self.rows) & (cols >= 0) & (cols < self.cols)
-        if not inside.all():
+        rows, cols = self.grid.samples(a, b, self.mpp / 3)
+        if not self.grid.inside(rows, cols).all():
             return math.inf
         costs = self.cost[rows, cols]
         length = math.hypot(b[0] - a[0], b[1] - a[1])

@@ -42,6 +42,7 @@ from __future__ import annotations
 import itertools
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -241,23 +242,24 @@ def plan_local(costmap: CostMap, start: Point, goal: Point, now_s: float, *, rec
         return plan(costmap, start, goal, **options)
 
 
+def _derived(costmap: CostMap, name: str, make: Callable[[CostMap], Any]) -> Any:
+    """``make(costmap)``, computed once per change of the cost map's cost (``CostMap.version``)."""
+    cached = costmap.cache.get(name)
+    if cached is None or cached[0] != costmap.version:
+        cached = (costmap.version, make(costmap))
+        costmap.cache[name] = cached
+    return cached[1]
+
+
 def _units(costmap: CostMap) -> NDArray[np.int32]:
-    """The soft cost in the search's integer units (0: not free), once per change of the cost."""
-    cached = costmap.cache.get("units")
-    if cached is not None and cached[0] == costmap.version:
-        return cached[1]  # type: ignore[no-any-return]
-    units = np.where(costmap.free, np.rint(COST_UNITS * np.minimum(costmap.cost, 1000.0)), 0).astype(np.int32)
-    costmap.cache["units"] = (costmap.version, units)
-    return units
+    """The soft cost in the search's integer units (0: not free)."""
+    return np.where(costmap.free, np.rint(COST_UNITS * np.minimum(costmap.cost, 1000.0)), 0).astype(np.int32)
 
 
 def _coarse(costmap: CostMap) -> NDArray[np.int32]:
     """The units on a grid COARSE times coarser, optimistic: a coarse cell is free if any of its pixels is,
     at the least cost among them. A path that exists on the pixels exists here (the search's first pass)."""
-    cached = costmap.cache.get("coarse")
-    if cached is not None and cached[0] == costmap.version:
-        return cached[1]  # type: ignore[no-any-return]
-    units = _units(costmap)
+    units: NDArray[np.int32] = _derived(costmap, "units", _units)
     k = COARSE
     rows, cols = -(-units.shape[0] // k) * k, -(-units.shape[1] // k) * k
     padded = np.zeros((rows, cols), np.int32)
@@ -265,9 +267,7 @@ def _coarse(costmap: CostMap) -> NDArray[np.int32]:
     blocks = padded.reshape(rows // k, k, cols // k, k).swapaxes(1, 2).reshape(rows // k, cols // k, k * k)
     masked = np.where(blocks > 0, blocks, np.iinfo(np.int32).max)
     coarse = masked.min(axis=2)
-    coarse = np.where(coarse == np.iinfo(np.int32).max, 0, coarse * k).astype(np.int32)
-    costmap.cache["coarse"] = (costmap.version, coarse)
-    return coarse
+    return np.where(coarse == np.iinfo(np.int32).max, 0, coarse * k).astype(np.int32)
 
 
 def _search(
@@ -292,7 +292,7 @@ def _grid(costmap: CostMap, start: Point, goal: Point) -> Plan:
     began = time.perf_counter()
     s, g = costmap.pixel(*start), costmap.pixel(*goal)
     assert s is not None and g is not None  # both free (moved there by _endpoint)
-    units = _units(costmap)
+    units: NDArray[np.int32] = _derived(costmap, "units", _units)
     cells = _in_corridor(costmap, units, s, g)
     if len(cells) == 0:  # the coarse pass was too optimistic (a diagonal squeeze): the whole grid
         cells = _search(units, s, g, GREED)
@@ -311,12 +311,9 @@ def _in_corridor(
 ) -> NDArray[np.intp]:
     """Coarse to fine: A* on the coarse grid, then on the pixels within CORRIDOR coarse cells of its path."""
     k = COARSE
-    coarse = _coarse(costmap)
-    cached = costmap.cache.get("coarse_graph")
-    if cached is None or cached[0] != costmap.version:
-        cached = (costmap.version, _graph_of(coarse, GREED * k))
-        costmap.cache["coarse_graph"] = cached
-    path = _search(cached[1], (s[0] // k, s[1] // k), (g[0] // k, g[1] // k), GREED * k)
+    coarse: NDArray[np.int32] = _derived(costmap, "coarse", _coarse)
+    graph = _derived(costmap, "coarse_graph", lambda c: _graph_of(_derived(c, "coarse", _coarse), GREED * k))
+    path = _search(graph, (s[0] // k, s[1] // k), (g[0] // k, g[1] // k), GREED * k)
     if len(path) == 0:
         return path
     # the band round the coarse path, on the pixels, cropped to its bounding box

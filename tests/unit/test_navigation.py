@@ -134,7 +134,7 @@ def test_the_obstacle_layer_marks_clears_along_the_ray_and_forgets() -> None:
     layer = ObstacleLayer((200, 200), MPP, 0.0, 50.0, lifetime_s=10.0)
     pose = (10.0, 25.0, 0.0)
     layer.scan(pose, [5.0], [0.0], 6.0, now_s=0.0)  # a return at (15, 25)
-    assert layer.occupied(0.0)[layer._cell(15.0, 25.0)]
+    assert layer.occupied(0.0)[layer.cell(15.0, 25.0)]
     # the person walked on: the next ray reaches the maximum range and clears the mark
     layer.scan(pose, [6.0], [0.0], 6.0, now_s=1.0)
     assert not layer.occupied(1.0).any()
