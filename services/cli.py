@@ -485,7 +485,9 @@ def motion_sysid(
     )
 
 
-vision_app = typer.Typer(help="Vision tools: run the detector on a file, calibrate distances.", no_args_is_help=True)
+vision_app = typer.Typer(
+    help="Vision tools: the detector on a file, labelled sets: render, eval, calibrate.", no_args_is_help=True
+)
 app.add_typer(vision_app, name="vision")
 
 
@@ -525,36 +527,181 @@ def vision_detect(
     console.print(f"{len(found)} cone(s); wrote {out}")
 
 
-@vision_app.command("calibrate")
-def vision_calibrate(
-    output: Annotated[Path, typer.Option("-o", "--output", help="calibration file to write")] = Path(
-        "vision-calibration.toml"
-    ),
-    samples: Annotated[Path | None, typer.Option(help="CSV of prior_m,true_m[,whole] (default: render them)")] = None,
-    frames: Annotated[int, typer.Option(help="frames to render when there is no CSV")] = 600,
-    seed: Annotated[int, typer.Option(help="seed of the rendered set")] = 7,
-) -> None:
-    """Fit the quadratic correction of Eq. 26's a priori distance (whole cones and bodies alone)."""
-    from schemas.files import FileError  # noqa: PLC0415
+def _vision_table(calibration: Path | None) -> Any:
+    """The vision table, with a calibration file applied (FileError if it is not one)."""
     from services.vision import calibrate  # noqa: PLC0415
     from services.vision.settings import VisionTable  # noqa: PLC0415
 
+    table = VisionTable()
+    return calibrate.apply(table, calibrate.read(calibration)) if calibration is not None else table
+
+
+def _default_camera(fx: float | None) -> Any:
+    """Intrinsics of an image whose labels give none: ``fx`` (or the simulated camera's field of view), centred."""
+    from services.vision.detector import Camera  # noqa: PLC0415
+
+    def camera(image: Any) -> Camera:
+        focal = fx if fx is not None else 520.0 * image.width / 640.0
+        return Camera(image.width, image.height, focal, focal, image.width / 2, image.height / 2)
+
+    return camera
+
+
+def _load_sets(folders: list[Path], category: str | None) -> list[Any]:
+    from services.vision.labels import load  # noqa: PLC0415
+
+    return [load(folder, category=category) for folder in folders]
+
+
+@vision_app.command("render")
+def vision_render(
+    output: Annotated[Path, typer.Argument(help="folder to write (images/ and annotations.json)")],
+    n: Annotated[int, typer.Option("--n", min=1, help="frames")] = 300,
+    split: Annotated[str, typer.Option(help="tuning or held-out (seeds 0 and 1000)")] = "tuning",
+    seed: Annotated[int | None, typer.Option(help="seed (overrides --split)")] = None,
+    looks: Annotated[str, typer.Option(help="random (the harder set) or plain (the simulator's camera)")] = "random",
+) -> None:
+    """Render a labelled set (COCO, as CVAT exports it) from the simulator's camera."""
+    from rich.progress import Progress as Bar  # noqa: PLC0415
+
+    from services.vision.dataset import SPLITS, Frames  # noqa: PLC0415
+    from services.vision.dataset import write as write_set  # noqa: PLC0415
+    from services.vision.labels import LabelledSet  # noqa: PLC0415
+
+    if split not in SPLITS or looks not in ("random", "plain"):
+        errors.print(f"[red]--split is one of {', '.join(SPLITS)}; --looks random or plain[/red]")
+        raise typer.Exit(2)
+    chosen = SPLITS[split] if seed is None else seed
+    frames = Frames(seed=chosen, looks=looks)
+    images = []
+    with Bar(console=errors, transient=True) as bar:
+        task = bar.add_task("rendering", total=n)
+        for k in range(n):
+            images.append(frames.frame(k))
+            bar.advance(task)
+    labels = write_set(LabelledSet(Path(f"rendered-{looks}-seed{chosen}"), images), output)
+    cones = sum(len(i.cones) for i in images)
+    console.print(f"{n} frames, {cones} cones ({looks}, seed {chosen}); wrote {labels}")
+
+
+@vision_app.command("eval")
+def vision_eval(
+    folders: Annotated[list[Path], typer.Argument(help="labelled set folder(s) (COCO JSON + images)")],
+    calibration: Annotated[Path | None, typer.Option(help="calibration file (magellan vision calibrate)")] = None,
+    track: Annotated[bool, typer.Option(help="run the tracker over each sequence, as the service does")] = False,
+    baseline: Annotated[bool, typer.Option(help="also the HSV-threshold baseline")] = False,
+    sheet: Annotated[Path | None, typer.Option(help="contact sheet PNG of misses and false cones")] = None,
+    fx: Annotated[float | None, typer.Option(help="focal length, pixels, for images without intrinsics")] = None,
+    category: Annotated[str | None, typer.Option(help="the cone category's name (default: found)")] = None,
+) -> None:
+    """Figures of the detector on labelled images, per condition: recall, false cones, distance error, time."""
+    from rich.progress import Progress as Bar  # noqa: PLC0415
+
+    from schemas.files import FileError  # noqa: PLC0415
+    from services.vision.baseline import detect_hsv  # noqa: PLC0415
+    from services.vision.detector import Detector  # noqa: PLC0415
+    from services.vision.evaluate import contact_sheet, evaluate  # noqa: PLC0415
+    from services.vision.labels import LabelledSet  # noqa: PLC0415
+
     try:
+        table = _vision_table(calibration)
+        sets = _load_sets(folders, category)
+        labelled = LabelledSet(sets[0].labels, [image for s in sets for image in s.images])
+        runs = [("paper", Detector(table))] + ([("hsv", detect_hsv)] if baseline else [])
+        reports = []
+        with Bar(console=errors, transient=True) as bar:
+            for name, detect in runs:
+                task = bar.add_task(name, total=len(labelled.images))
+
+                def advance(done: int, _total: int, task: Any = task) -> None:
+                    bar.update(task, completed=done)
+
+                report = evaluate(
+                    labelled, detect, default_camera=_default_camera(fx), track=track and name == "paper",
+                    progress=advance,
+                )  # fmt: skip
+                reports.append((name, report))
+    except FileError as error:
+        errors.print(str(error), markup=False, highlight=False)
+        raise typer.Exit(1) from None
+    rows = [row for k, (name, report) in enumerate(reports) for row in report.table(name)[(1 if k else 0) :]]
+    console.print("\n".join(rows), markup=False, highlight=False)
+    console.print(f"matching: IoU >= 0.35; counted: at least half visible, within 15 m; {len(labelled.images)} images")
+    out = sheet or Path("vision-eval.png")
+    tiles = contact_sheet(reports[0][1], out)
+    console.print(f"contact sheet of {tiles} misses and false cones (paper): {out}")
+
+
+@vision_app.command("calibrate")
+def vision_calibrate(
+    folders: Annotated[
+        list[Path] | None, typer.Argument(help="labelled set folder(s); none: the rendered tuning set")
+    ] = None,
+    output: Annotated[Path, typer.Option("-o", "--output", help="calibration file to write")] = Path(
+        "vision-calibration.toml"
+    ),
+    rendered: Annotated[int, typer.Option(help="rendered tuning frames to add (default: 600 without folders)")] = -1,
+    samples: Annotated[Path | None, typer.Option(help="CSV of prior_m,true_m[,whole] for the distance fit")] = None,
+    colour: Annotated[bool, typer.Option(help="fit the colour bounds (off: keep the shipped ones)")] = True,
+    fx: Annotated[float | None, typer.Option(help="focal length, pixels, for images without intrinsics")] = None,
+    category: Annotated[str | None, typer.Option(help="the cone category's name (default: found)")] = None,
+) -> None:
+    """Fit Algorithm 1's colour bounds and Eq. 26's distance correction from labelled photos; write the file."""
+    from rich.progress import Progress as Bar  # noqa: PLC0415
+
+    from schemas.files import FileError  # noqa: PLC0415
+    from services.vision import calibrate  # noqa: PLC0415
+    from services.vision.dataset import TUNING_SEED, generate  # noqa: PLC0415
+    from services.vision.detector import Detector  # noqa: PLC0415
+    from services.vision.settings import VisionTable  # noqa: PLC0415
+
+    folders = folders or []
+    count = rendered if rendered >= 0 else (0 if folders or samples else 600)
+    try:
+        images = [image for s in _load_sets(folders, category) for image in s.images]
+        if count:
+            with console.status(f"rendering {count} labelled frames of the tuning split ..."):
+                images += generate(count, seed=TUNING_SEED).images
+        table = VisionTable()
+        similarity, figures = None, (float("nan"), float("nan"))
+        camera = _default_camera(fx)
+        if colour and images:
+            with Bar(console=errors, transient=True) as bar:
+                task = bar.add_task("cone and background pixels", total=len(images))
+                cone, background, weights = calibrate.colour_samples(
+                    images, Detector(table), progress=lambda done: bar.update(task, completed=done), camera=camera
+                )
+            with console.status("fitting the colour bounds ..."):
+                similarity, share_in, share_out = calibrate.fit_colour(
+                    cone, background, table.segmentation.t_g, weights, t_h=table.segmentation.t_h
+                )
+            figures = (share_in, share_out)
+            table = table.model_copy(update={"similarity": similarity})
         if samples is not None:
             pairs = calibrate.pairs_from_csv(samples)
         else:
-            with console.status(f"rendering {frames} labelled frames ..."):
-                pairs = calibrate.pairs_from_renderer(frames, seed, VisionTable())
-        found = calibrate.fit(pairs)
+            with console.status("matching the uncorrected detector to the labelled distances ..."):
+                pairs = calibrate.pairs_from_labels(images, table, camera)
+        fitted = calibrate.fit(pairs, table.body_distance_coefficients)
     except FileError as error:
         errors.print(str(error), markup=False, highlight=False)
         raise typer.Exit(1) from None
     except ValueError as error:
         errors.print(f"[red]{error}[/red]")
         raise typer.Exit(1) from None
+    found = calibrate.Calibration(
+        fitted.coefficients, fitted.body_coefficients, fitted.samples, fitted.mean_relative_error, similarity, figures
+    )
     calibrate.write(output, found)
+    if similarity is not None:
+        for name in ("L", "a", "b"):
+            b = getattr(similarity, name)
+            console.print(f"{name}: {b.min:.0f} {b.min_optimal:.0f} {b.max_optimal:.0f} {b.max:.0f}")
+        console.print(
+            f"{100 * figures[0]:.1f} % of cone pixels and {100 * figures[1]:.2f} % of background pixels above t_g"
+        )
     console.print(
-        f"{found.samples} samples: whole cone {found.coefficients}, body {found.body_coefficients}; "
+        f"{found.samples} distance pairs: whole cone {found.coefficients}, body {found.body_coefficients}; "
         f"mean relative error {100 * found.mean_relative_error:.1f} %; wrote {output}"
     )
 

@@ -1,11 +1,32 @@
-"""``magellan vision calibrate``: the quadratic regression that corrects Eq. 26's a priori distance.
+"""``magellan vision calibrate``: fit the detector to a team's own camera and cones from labelled photos.
 
-The paper took a priori measures at known distances and regressed the true
-distance on them with a quadratic. Samples here are (a priori forward
-distance, true forward distance) pairs: from the simulator's labelled
-renderer by default, or from a CSV of your own robot's (columns
-``prior_m,true_m``). The coefficients go to a TOML file that the vision
-service reads (``[vision] calibration``).
+Two fits, from one or more labelled sets (``labels.py``; the renderer's
+sets are one source among others):
+
+- **Colour** (Algorithm 1's per-channel CIELAB bounds: min, optimal range,
+  max). Cone pixels are those inside the labelled cones (a cone's
+  silhouette inscribed in its box, less a margin and the base), background
+  pixels those outside every box, in the rows the detector searches; both
+  after the detector's own preprocessing. Inside a box are also the white
+  bands, the base and some background: a cone pixel is kept only where its
+  (a, b) bin is more common inside the cones than outside. Per channel, the
+  optimal range spans the kept pixels' ``q`` to ``1 - q`` quantiles and the
+  bounds reach ``e`` levels beyond their ``0.5 %`` and ``99.5 %``; ``q`` and
+  ``e`` start from the best of a small grid, then each of the twelve numbers
+  moves in steps of 8, 4 and 2 levels while that improves the objective: the
+  mean of the shares of cone pixels above t_h (seeds) and above t_g (grown),
+  each cone weighing the same, less ``BACKGROUND_WEIGHT`` times the share of
+  background pixels above t_g.
+- **Distance** (the quadratic that corrects Eq. 26's a priori distance, as
+  the paper regressed it): the detector with the new colours and no
+  correction is run on the labelled cones with a distance; each match gives
+  (a priori forward distance, true forward distance), one fit for whole
+  cones and one for bodies alone. Pairs can also come from a CSV
+  (``prior_m,true_m[,whole]``).
+
+The result is a TOML file that the vision service reads (``[vision]
+calibration``): ``[similarity]`` with the three channels' bounds and the two
+sets of coefficients.
 """
 
 from __future__ import annotations
@@ -13,15 +34,31 @@ from __future__ import annotations
 import csv
 import math
 import tomllib
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
+from numpy.typing import NDArray
 
 from schemas.files import FileError
-from services.vision.dataset import generate
-from services.vision.detector import Detector
-from services.vision.settings import VisionTable
+from services.vision.detector import Camera, Detector
+from services.vision.evaluate import MATCH_IOU, iou
+from services.vision.labels import LabelledImage
+from services.vision.settings import Bounds, Similarity, VisionTable
+
+BACKGROUND_WEIGHT = 8.0
+"""Background pixels far outnumber cone pixels: one above t_g costs this many cone pixels below it."""
+CONE_PIXELS_PER_BOX = 600
+BACKGROUND_PIXELS_PER_IMAGE = 3000
+OPTIMAL_QUANTILES = (0.01, 0.03, 0.08, 0.15)
+EXTENSIONS = (2.0, 6.0, 12.0, 20.0)
+BACKGROUND_SAMPLE = 400_000
+CONE_SAMPLE = 100_000
+ASCENT_PASSES = 6
+VALUE_LIMIT = 400.0
+"""a' and b' (scaled chroma) reach beyond 0-255; bounds stay within this."""
 
 
 @dataclass(frozen=True)
@@ -32,30 +69,201 @@ class Calibration:
     body_coefficients: tuple[float, float, float]
     samples: int
     mean_relative_error: float
+    similarity: Similarity | None = None
+    """Fitted colour bounds (None: the file keeps the detector's)."""
+    colour_figures: tuple[float, float] = (math.nan, math.nan)
+    """Share of cone pixels and of background pixels above t_g with the fitted bounds."""
 
 
 Pair = tuple[float, float, bool]
 """(a priori forward distance, true forward distance, whole cone?)."""
 
 
-def pairs_from_renderer(count: int, seed: int, table: VisionTable) -> list[Pair]:
-    """A pair for every rendered cone the uncorrected detector finds (bearing within 3 degrees)."""
+def _cone_mask(box: tuple[float, float, float, float], shape: tuple[int, int]) -> NDArray[np.bool_]:
+    """A cone's silhouette inscribed in its box, 15 % in from its sides and above its bottom tenth."""
+    x, y, w, h = box
+    mask = np.zeros(shape, np.uint8)
+    bottom, top = y + 0.9 * h, y + 0.05 * h
+    half_bottom, half_top = 0.35 * w, 0.08 * w
+    centre = x + w / 2
+    quad = np.array([(centre - half_bottom, bottom), (centre + half_bottom, bottom), (centre + half_top, top),
+                     (centre - half_top, top)])  # fmt: skip
+    cv2.fillConvexPoly(mask, np.round(quad).astype(np.int32), 1)
+    return mask.astype(bool)
+
+
+def colour_samples(
+    images: Iterable[LabelledImage], detector: Detector, *, seed: int = 0,
+    progress: Callable[[int], None] | None = None, camera: Callable[[LabelledImage], Camera] | None = None,
+) -> tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.float32]]:  # fmt: skip
+    """(cone pixels, background pixels, in the detector's Lab, N x 3 each; each cone pixel's weight).
+
+    Every cone weighs the same, however many pixels it has (a far cone at
+    dusk matters as much as a near one in daylight).
+    """
+    rng = np.random.default_rng(seed)
+    inside, outside, weights = [], [], []
+    margin = detector.table.segmentation.horizon_margin_px
+    for n, image in enumerate(images):
+        bgr = image.image()
+        lab = detector.lab(bgr, bgr)
+        rows, cols = lab.shape[:2]
+        background = np.zeros((rows, cols), bool)
+        intrinsics = image.camera or (camera(image) if camera is not None else None)
+        cy = intrinsics.cy if intrinsics is not None else rows / 2
+        background[max(0, int(cy) - margin) :] = True
+        for cone in image.cones:
+            x, y, w, h = cone.box
+            background[
+                max(0, int(y - 0.2 * h)) : int(y + 1.2 * h) + 1, max(0, int(x - 0.2 * w)) : int(x + 1.2 * w) + 1
+            ] = False
+            if cone.ignore or cone.visible < 0.5 or h < 8:
+                continue
+            ys, xs = np.nonzero(_cone_mask(cone.box, (rows, cols)))
+            if len(ys) > CONE_PIXELS_PER_BOX:
+                pick = rng.choice(len(ys), CONE_PIXELS_PER_BOX, replace=False)
+                ys, xs = ys[pick], xs[pick]
+            inside.append(lab[ys, xs])
+            weights.append(np.full(len(ys), 1.0 / max(1, len(ys)), np.float32))
+        ys, xs = np.nonzero(background)
+        if len(ys):
+            pick = rng.choice(len(ys), min(len(ys), BACKGROUND_PIXELS_PER_IMAGE), replace=False)
+            outside.append(lab[ys[pick], xs[pick]])
+        if progress is not None:
+            progress(n + 1)
+    if not inside:
+        raise ValueError("no labelled cone at least half visible and 8 pixels tall: nothing to fit the colour on")
+    background_pixels = np.concatenate(outside) if outside else np.zeros((0, 3), np.uint8)
+    return np.concatenate(inside), background_pixels, np.concatenate(weights)
+
+
+def _share_above(
+    pixels: NDArray[np.uint8],
+    s: Similarity,
+    threshold: float,
+    weights: NDArray[np.float32] | None = None,
+    *,
+    table: VisionTable | None = None,
+) -> float:
+    """Share of Lab ``pixels`` whose similarity (the detector's, with bounds ``s``) is above ``threshold``."""
+    if len(pixels) == 0:
+        return 0.0
+    detector = Detector((table or VisionTable()).model_copy(update={"similarity": s}))
+    above = detector.similarity(np.ascontiguousarray(pixels.reshape(-1, 1, 3))).ravel() > threshold
+    if weights is None:
+        return float(above.mean())
+    return float((above * weights).sum() / weights.sum())
+
+
+def fit_colour(
+    cone: NDArray[np.uint8],
+    background: NDArray[np.uint8],
+    t_g: float,
+    weights: NDArray[np.float32] | None = None,
+    *,
+    t_h: float = 0.8,
+) -> tuple[Similarity, float, float]:
+    """Algorithm 1's bounds from cone and background pixels (the module's rule).
+
+    Returns (bounds, share of cone pixels above t_g, share of background pixels above t_g).
+    """
+    bins = 32
+    detector = Detector(VisionTable())
+    cone_ab = np.stack(detector.chroma(np.ascontiguousarray(cone.reshape(-1, 1, 3))), axis=-1).reshape(-1, 3)
+    back_ab = np.stack(detector.chroma(np.ascontiguousarray(background.reshape(-1, 1, 3))), axis=-1).reshape(-1, 3)
+    edges = ((0, 256), (0, 256))
+    h_in, _, _ = np.histogram2d(cone_ab[:, 1], cone_ab[:, 2], bins=bins, range=edges)
+    h_out, _, _ = np.histogram2d(back_ab[:, 1], back_ab[:, 2], bins=bins, range=edges)
+    p_in = h_in / max(1.0, h_in.sum())
+    p_out = h_out / max(1.0, h_out.sum())
+    ia, ib = (np.clip(cone_ab[:, c] // (256 // bins), 0, bins - 1).astype(np.intp) for c in (1, 2))
+    keep = p_in[ia, ib] > p_out[ia, ib]
+    kept, kept_values = cone[keep], cone_ab[keep]
+    kept_weights = (weights if weights is not None else np.ones(len(cone), np.float32))[keep]
+    if len(kept) < 50:
+        raise ValueError(f"only {len(kept)} cone pixels stand out from the background: is the category right?")
+    rng = np.random.default_rng(0)
+    if len(background) > BACKGROUND_SAMPLE:
+        background = background[rng.choice(len(background), BACKGROUND_SAMPLE, replace=False)]
+    if len(kept) > CONE_SAMPLE:
+        pick = rng.choice(len(kept), CONE_SAMPLE, replace=False)
+        kept, kept_values, kept_weights = kept[pick], kept_values[pick], kept_weights[pick]
+
+    def objective(bounds: NDArray[np.float64]) -> float:
+        s = _similarity(bounds)
+        seeds, grown = _share_above(kept, s, t_h, kept_weights), _share_above(kept, s, t_g, kept_weights)
+        return 0.5 * (seeds + grown) - BACKGROUND_WEIGHT * _share_above(background, s, t_g)
+
+    # the start: the kept pixels' quantiles, the best of a small grid
+    start = max((_quantile_bounds(kept_values, q, e) for q in OPTIMAL_QUANTILES for e in EXTENSIONS), key=objective)
+    # then coordinate ascent: each of the 12 numbers in steps of 8, 4, 2 levels while the objective improves
+    bounds, best = start, objective(start)
+    for step in (8.0, 4.0, 2.0):
+        improved = True
+        passes = 0
+        while improved and passes < ASCENT_PASSES:
+            improved, passes = False, passes + 1
+            for index in np.ndindex(3, 4):
+                for sign in (-1.0, 1.0):
+                    trial = bounds.copy()
+                    trial[index] += sign * step
+                    if not _valid(trial):
+                        continue
+                    value = objective(trial)
+                    if value > best + 1e-6:
+                        bounds, best, improved = trial, value, True
+    s = _similarity(bounds)
+    return s, _share_above(kept, s, t_g, kept_weights), _share_above(background, s, t_g)
+
+
+def _quantile_bounds(kept: NDArray[np.float32], q: float, extension: float) -> NDArray[np.float64]:
+    out = np.empty((3, 4))
+    for c in range(3):
+        lo_opt, hi_opt = np.quantile(kept[:, c], (q, 1 - q))
+        lo, hi = np.quantile(kept[:, c], (0.005, 0.995))
+        out[c] = (min(lo, lo_opt) - extension, lo_opt, max(hi_opt, lo_opt), max(hi, hi_opt) + extension)
+    out = np.clip(out, -VALUE_LIMIT, VALUE_LIMIT)
+    out[:, 1] = np.maximum(out[:, 1], out[:, 0] + 1.0)
+    out[:, 2] = np.maximum(out[:, 2], out[:, 1])
+    out[:, 3] = np.maximum(out[:, 3], out[:, 2] + 1.0)
+    return out
+
+
+def _valid(bounds: NDArray[np.float64]) -> bool:
+    return bool(
+        np.all(np.abs(bounds) <= VALUE_LIMIT + 1.0) and np.all(bounds[:, 0] < bounds[:, 1])
+        and np.all(bounds[:, 1] <= bounds[:, 2]) and np.all(bounds[:, 2] < bounds[:, 3])
+    )  # fmt: skip
+
+
+def _similarity(bounds: NDArray[np.float64]) -> Similarity:
+    channels = [
+        Bounds(min=float(r[0]), min_optimal=float(r[1]), max_optimal=float(r[2]), max=float(r[3])) for r in bounds
+    ]
+    return Similarity(L=channels[0], a=channels[1], b=channels[2])
+
+
+def pairs_from_labels(
+    images: Iterable[LabelledImage], table: VisionTable, camera: Callable[[LabelledImage], Camera],
+) -> list[Pair]:  # fmt: skip
+    """A pair for every labelled cone with a distance that the uncorrected detector finds (by the eval's match)."""
     identity = (0.0, 1.0, 0.0)
     raw = table.model_copy(
         deep=True, update={"distance_coefficients": identity, "body_distance_coefficients": identity}
     )
     raw.tracking.max_distance_m = 1e9
+    raw.shape.body_min_distance_m = 0.0
     detector = Detector(raw)
-    samples, camera = generate(count, seed=seed)
     pairs = []
-    for sample in samples:
-        found = detector.detect(sample.image, camera)
-        for truth in sample.cones:
-            if truth.distance_m > 17.0:
+    for image in images:
+        cam = image.camera or camera(image)
+        found = detector.detect(image.image(), cam)
+        for cone in image.cones:
+            if cone.distance_m is None or cone.ignore or cone.visible < 0.5 or cone.distance_m > 17.0:
                 continue
-            match = [d for d in found if abs(d.bearing_rad - truth.bearing_rad) < math.radians(3)]
-            if match:
-                pairs.append((match[0].prior_m, truth.forward_m, match[0].whole))
+            match = max(found, key=lambda d: iou(d.box, cone.box), default=None)
+            if match is not None and match.measure != "tip" and iou(match.box, cone.box) >= MATCH_IOU:
+                pairs.append((match.prior_m, cone.distance_m * math.cos(match.bearing_rad), match.whole))
     return pairs
 
 
@@ -75,43 +283,104 @@ def pairs_from_csv(path: Path) -> list[Pair]:
 
 
 def _quadratic(pairs: list[Pair]) -> tuple[tuple[float, float, float], np.ndarray]:
+    """Weighted least squares (relative errors count the same), robust to mismatched pairs.
+
+    The pairs start from the median ratio of true to a priori distance (what
+    a few wrong matches cannot move); pairs more than 3 MADs off the current
+    fit are left out and the quadratic fitted again, three times.
+    """
     prior = np.array([p for p, _, _ in pairs])
     true = np.array([t for _, t, _ in pairs])
-    c2, c1, c0 = np.polyfit(prior, true, 2, w=1.0 / true)  # weighted: relative errors count the same
-    predicted = c0 + c1 * prior + c2 * prior**2
-    return (float(c0), float(c1), float(c2)), np.abs(predicted - true) / true
+    predicted = float(np.median(true / prior)) * prior
+    coefficients = (0.0, float(np.median(true / prior)), 0.0)
+    for _ in range(3):
+        relative = (predicted - true) / true
+        centre = float(np.median(relative))
+        spread = 1.4826 * float(np.median(np.abs(relative - centre))) + 1e-3
+        keep = np.abs(relative - centre) <= 3.0 * spread
+        if keep.sum() < 6:
+            break
+        c2, c1, c0 = np.polyfit(prior[keep], true[keep], 2, w=1.0 / true[keep])
+        coefficients = (float(c0), float(c1), float(c2))
+        predicted = c0 + c1 * prior + c2 * prior**2
+    return coefficients, np.abs(predicted - true) / true
 
 
-def fit(pairs: list[Pair]) -> Calibration:
-    """Least-squares quadratics, one for whole cones and one for bodies alone."""
+def fit(pairs: list[Pair], body_default: tuple[float, float, float] = (0.0, 1.0, 0.0)) -> Calibration:
+    """Least-squares quadratics, one for whole cones and one for bodies alone (``body_default`` if under 6)."""
     whole = [p for p in pairs if p[2]]
     body = [p for p in pairs if not p[2]]
-    if len(whole) < 6 or len(body) < 6:
-        raise ValueError(f"need at least 6 samples of each kind, have {len(whole)} whole and {len(body)} bodies")
+    if len(whole) < 6:
+        raise ValueError(f"need at least 6 whole cones with a distance, have {len(whole)}")
     c_whole, e_whole = _quadratic(whole)
-    c_body, e_body = _quadratic(body)
+    if len(body) >= 6:
+        c_body, e_body = _quadratic(body)
+    else:  # too few bodies alone to fit: the whole cone's correction, for the body's own prior
+        c_body, e_body = body_default, np.zeros(0)
     return Calibration(c_whole, c_body, len(pairs), float(np.mean(np.concatenate((e_whole, e_body)))))
 
 
 def write(path: Path, calibration: Calibration) -> None:
     """A TOML file the vision service reads (``[vision] calibration``)."""
     a, b = calibration.coefficients, calibration.body_coefficients
-    path.write_text(
-        "# magellan vision calibrate: d = c0 + c1 d_prior + c2 d_prior^2 (Eq. 26 corrected)\n"
-        f"# {calibration.samples} samples, mean relative error {calibration.mean_relative_error:.4f}\n"
-        f"distance_coefficients = [{a[0]:.6f}, {a[1]:.6f}, {a[2]:.6f}]\n"
-        f"body_distance_coefficients = [{b[0]:.6f}, {b[1]:.6f}, {b[2]:.6f}]\n"
-    )
+    lines = [
+        "# magellan vision calibrate: d = c0 + c1 d_prior + c2 d_prior^2 (Eq. 26 corrected)",
+        f"# {calibration.samples} samples, mean relative error {calibration.mean_relative_error:.4f}",
+        f"distance_coefficients = [{a[0]:.6f}, {a[1]:.6f}, {a[2]:.6f}]",
+        f"body_distance_coefficients = [{b[0]:.6f}, {b[1]:.6f}, {b[2]:.6f}]",
+    ]
+    if calibration.similarity is not None:
+        share_in, share_out = calibration.colour_figures
+        lines += [
+            "",
+            "# Algorithm 1's bounds per CIELAB channel (OpenCV 8-bit): min, min_optimal, max_optimal, max;",
+            f"# {100 * share_in:.1f} % of cone pixels and {100 * share_out:.2f} % of background pixels above t_g",
+            "[similarity]",
+        ]
+        for name in ("L", "a", "b"):
+            bounds = getattr(calibration.similarity, name)
+            lines.append(
+                f"{name} = [{bounds.min:.1f}, {bounds.min_optimal:.1f}, {bounds.max_optimal:.1f}, {bounds.max:.1f}]"
+            )
+    path.write_text("\n".join(lines) + "\n")
 
 
-def read(path: Path) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-    """(whole, body) coefficients of a calibration file; ``FileError`` if it is not one."""
+@dataclass(frozen=True)
+class CalibrationFile:
+    """What a calibration file sets."""
+
+    coefficients: tuple[float, float, float]
+    body_coefficients: tuple[float, float, float]
+    similarity: Similarity | None
+
+
+def read(path: Path) -> CalibrationFile:
+    """The contents of a calibration file; ``FileError`` if it is not one."""
     try:
         data = tomllib.loads(path.read_text())
         whole = tuple(float(v) for v in data["distance_coefficients"])
         body = tuple(float(v) for v in data["body_distance_coefficients"])
         if len(whole) != 3 or len(body) != 3:
             raise ValueError("three coefficients each")
+        similarity = None
+        if "similarity" in data:
+            channels = {}
+            for name in ("L", "a", "b"):
+                values = [float(v) for v in data["similarity"][name]]
+                if len(values) != 4:
+                    raise ValueError(f"similarity.{name} needs min, min_optimal, max_optimal, max")
+                channels[name] = Bounds(min=values[0], min_optimal=values[1], max_optimal=values[2], max=values[3])
+            similarity = Similarity(**channels)
     except (OSError, tomllib.TOMLDecodeError, KeyError, TypeError, ValueError) as error:
         raise FileError(path, None, f"not a calibration file: {error}") from None
-    return (whole[0], whole[1], whole[2]), (body[0], body[1], body[2])
+    return CalibrationFile((whole[0], whole[1], whole[2]), (body[0], body[1], body[2]), similarity)
+
+
+def apply(table: VisionTable, found: CalibrationFile) -> VisionTable:
+    """``table`` with a calibration's colours and distance correction."""
+    update: dict[str, object] = {
+        "distance_coefficients": found.coefficients, "body_distance_coefficients": found.body_coefficients,
+    }  # fmt: skip
+    if found.similarity is not None:
+        update["similarity"] = found.similarity
+    return table.model_copy(update=update)

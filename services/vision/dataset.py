@@ -1,131 +1,154 @@
-"""A labelled test set drawn by the simulator's renderer, generated deterministically from a seed.
+"""Labelled frames drawn by the simulator's renderer, deterministic from a seed: a set like any other.
 
-Each sample is a JPEG-decoded frame (what the camera key carries) with the
-cones truly in view: forward and left distance from the camera, bearing.
-Poses are drawn around the courses' cones at 1-16 m and +-25 degrees, in
-day, dusk and night light, over the open field, the hidden-obstacle course
-(an orange ball as a distractor, a dark trailer) and the built-in course
-(walls, an orange bin); one frame in six looks away from every cone.
+Frame ``k`` of seed ``s`` is drawn from its own generator ``[s, k]``, so a
+set's frames do not depend on how many are drawn. Two appearances:
+
+- ``looks="plain"``: the simulator's own camera (day, dusk, night with the
+  headlight; one 4 in band), the round-one test set.
+- ``looks="random"`` (the default): a ``random_look`` per frame (seven kinds
+  of light, exposure and white balance, noise, blur, JPEG quality, textured
+  ground, backdrops, four band layouts, base plates), orange distractors
+  (hydrant, traffic barrel, car, brick wall, autumn leaves) in two frames of
+  three, an occluder (post, bush) in front of the cone in one of seven, near
+  cones (0.5-2 m) in one of seven, cones cut by the frame's edge in one of
+  seven.
+
+Poses are drawn around the cones of three courses (open field; a dark
+trailer and an orange ball; walls and an orange bin) at 0.5-16 m; one frame
+in six looks away from every cone. Labels come from the renderer itself:
+each cone's box (clipped to the frame), range from the camera and the
+fraction of it in view. Tuning uses ``TUNING_SEED``; figures are reported on
+``HELD_OUT_SEED``, which nothing is tuned on.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
 
 from services.common.geomap import load_course
 from services.simulator.camera import Camera as Renderer
+from services.simulator.looks import DISTRACTORS, LIGHTINGS, Look, random_look, random_prop
 from services.simulator.settings import COURSES, RobotParams
 from services.simulator.world import World
 from services.vision.detector import Camera
+from services.vision.labels import LabelledCone, LabelledImage, LabelledSet
+from services.vision.labels import write as write_labels
 
-LIGHTS = ("day", "dusk", "night")
+PLAIN_LIGHTS = ("day", "dusk", "night")
 COURSE_FILES = ("open_field.toml", "hidden_obstacle.toml", "robogames.toml")
-
-
-@dataclass(frozen=True)
-class Truth:
-    """A cone in the frame."""
-
-    name: str
-    forward_m: float
-    left_m: float
-
-    @property
-    def distance_m(self) -> float:
-        return math.hypot(self.forward_m, self.left_m)
-
-    @property
-    def bearing_rad(self) -> float:
-        return math.atan2(self.left_m, self.forward_m)
-
-
-@dataclass
-class Sample:
-    """One labelled frame."""
-
-    image: NDArray[np.uint8]
-    lighting: str
-    course: str
-    cones: list[Truth] = field(default_factory=list)
+TUNING_SEED = 0
+HELD_OUT_SEED = 1000
+SPLITS = {"tuning": TUNING_SEED, "held-out": HELD_OUT_SEED}
 
 
 def camera_of(renderer: Renderer) -> Camera:
     return Camera(renderer.width, renderer.height, renderer.fx, renderer.fy, renderer.cx, renderer.cy)
 
 
-def generate(count: int, *, seed: int = 0, lights: tuple[str, ...] = LIGHTS) -> tuple[list[Sample], Camera]:
-    """``count`` labelled frames (spread evenly over lights and courses)."""
-    rng = np.random.default_rng(seed)
-    robot = RobotParams()
-    worlds = []
-    for name in COURSE_FILES:
-        course, geomap = load_course(COURSES / name)
-        worlds.append((name.removesuffix(".toml"), World(course, geomap, robot)))
-    renderers = {
-        (name, light): Renderer(
-            world,
-            width_px=robot.camera_width_px,
-            height_px=robot.camera_height_px,
-            fx_px=robot.camera_fx_px,
-            mount_height_m=robot.camera_height_m,
-            lighting=light,
-            noise_sigma=3.0,
-            jpeg_quality=robot.jpeg_quality,
-            rng=rng,
-        )
-        for name, world in worlds
-        for light in lights
-    }
-    samples = []
-    half_fov = math.atan(robot.camera_width_px / 2 / robot.camera_fx_px)
-    for k in range(count):
-        light = lights[k % len(lights)]
-        name, world = worlds[(k // len(lights)) % len(worlds)]
-        renderer = renderers[(name, light)]
+class Frames:
+    """Draws labelled frames over the three courses' worlds."""
+
+    def __init__(self, *, seed: int, looks: str = "random") -> None:
+        if looks not in ("random", "plain"):
+            raise ValueError(f"looks must be random or plain, not {looks!r}")
+        self.seed, self.looks = seed, looks
+        robot = RobotParams()
+        self.worlds = []
+        for name in COURSE_FILES:
+            course, geomap = load_course(COURSES / name)
+            world = World(course, geomap, robot)
+            renderer = Renderer(
+                world, width_px=robot.camera_width_px, height_px=robot.camera_height_px,
+                fx_px=robot.camera_fx_px, mount_height_m=robot.camera_height_m, lighting="day", noise_sigma=3.0,
+                jpeg_quality=robot.jpeg_quality, rng=np.random.default_rng([seed, 10**6]),
+            )  # fmt: skip
+            self.worlds.append((name.removesuffix(".toml"), world, renderer))
+        self.camera = camera_of(self.worlds[0][2])
+        self.half_fov = math.atan(robot.camera_width_px / 2 / robot.camera_fx_px)
+
+    def frame(self, k: int) -> LabelledImage:
+        """Frame ``k``: the same whatever else is drawn."""
+        rng = np.random.default_rng([self.seed, k])
+        name, world, renderer = self.worlds[k % len(self.worlds)]
+        if self.looks == "plain":
+            look = Look.plain(PLAIN_LIGHTS[(k // len(self.worlds)) % len(PLAIN_LIGHTS)])
+            look = Look(**{**look.__dict__, "seed": int(rng.integers(2**31))})
+        else:
+            look = random_look(rng, lighting=LIGHTINGS[(k // len(self.worlds)) % len(LIGHTINGS)])
         cone = world.cones[int(rng.integers(len(world.cones)))]
-        distance = float(rng.uniform(1.0, 16.0))
-        bearing = float(rng.uniform(-math.radians(25), math.radians(25)))
+        kind = int(rng.integers(7)) if self.looks == "random" else -1
+        distance = float(rng.uniform(0.5, 2.0)) if kind == 0 else float(rng.uniform(1.0, 16.0))
+        if kind == 1:  # cut by the frame's edge
+            bearing = float(rng.choice([-1, 1]) * (self.half_fov + rng.uniform(-0.02, 0.03)))
+        else:
+            bearing = float(rng.uniform(-math.radians(25), math.radians(25)))
         approach = float(rng.uniform(-math.pi, math.pi))
         x = cone.x_m - distance * math.cos(approach)
         y = cone.y_m - distance * math.sin(approach)
         yaw = approach - bearing
-        if k % 6 == 5:
-            yaw += math.pi  # looking away
-        if not world.geomap.contains_enu(x, y) or world.geomap.obstacles()[_pixel(world, x, y)]:
-            x, y = cone.x_m - 3.0, cone.y_m
-        pose = (x, y, yaw)
-        frame = renderer.render(pose)
-        image = np.asarray(cv2.imdecode(np.frombuffer(renderer.encode(frame), np.uint8), cv2.IMREAD_COLOR), np.uint8)
-        truths = []
-        for other in world.cones:
-            dx, dy = other.x_m - x, other.y_m - y
-            forward = dx * math.cos(yaw) + dy * math.sin(yaw)
-            left = -dx * math.sin(yaw) + dy * math.cos(yaw)
-            if forward > 0.8 and abs(math.atan2(left, forward)) < half_fov - math.radians(2):
-                truths.append(Truth(other.cone.name, forward, left))
-        samples.append(Sample(image, light, name, truths))
-    return samples, camera_of(renderers[(worlds[0][0], lights[0])])
+        away = k % 6 == 5
+        if away:
+            yaw += math.pi
+        col, row = world.geomap.enu_to_pixel(x, y)
+        rows, cols = world.geomap.shape
+        inside = world.geomap.contains_enu(x, y)
+        if not inside or world.geomap.obstacles()[min(rows - 1, max(0, int(row))), min(cols - 1, max(0, int(col)))]:
+            x, y, yaw = cone.x_m - 3.0, cone.y_m, 0.0 if not away else math.pi
+            distance, bearing = 3.0, 0.0
+        if self.looks == "random":
+            look = self._with_props(look, rng, distance, bearing, away)
+        image, found = renderer.render_labelled((x, y, yaw), look=look)
+        image = np.asarray(
+            cv2.imdecode(np.frombuffer(renderer.encode(image, look.jpeg_quality), np.uint8), 1), np.uint8
+        )
+        cones = [
+            LabelledCone(tuple(float(v) for v in c.box), math.hypot(c.forward_m, c.left_m), c.visible)  # type: ignore[arg-type]
+            for c in found
+            if c.forward_m > 0.3
+        ]
+        rows_px, cols_px = image.shape[:2]
+        return LabelledImage(Path(f"{name}-{k:05d}.png"), cols_px, rows_px, cones, look.lighting, self.camera,
+                             pixels=image)  # fmt: skip
+
+    def _with_props(self, look: Look, rng: np.random.Generator, distance: float, bearing: float, away: bool) -> Look:
+        props = []
+        if rng.random() < 2 / 3:
+            for _ in range(int(rng.integers(1, 3))):
+                kind = DISTRACTORS[int(rng.integers(len(DISTRACTORS)))]
+                forward = float(rng.uniform(1.5, 20.0))
+                left = forward * math.tan(float(rng.uniform(-self.half_fov, self.half_fov)))
+                if not away and abs(left - distance * math.sin(bearing)) < 0.6 and abs(forward - distance) < 1.0:
+                    left += 1.2 * (1 if rng.random() < 0.5 else -1)  # beside the cone, not on it
+                props.append(random_prop(rng, kind, forward_m=forward, left_m=left))
+        if not away and rng.random() < 1 / 7 and distance > 2.0:
+            kind = ("post", "bush")[int(rng.integers(2))]
+            forward = float(rng.uniform(1.0, distance - 0.5))
+            cone_left = distance * math.sin(bearing) * forward / max(distance * math.cos(bearing), 0.1)
+            props.append(random_prop(rng, kind, forward_m=forward, left_m=cone_left + float(rng.uniform(-0.1, 0.1))))
+        return Look(**{**look.__dict__, "props": tuple(props)})
+
+    def __iter__(self) -> Iterator[LabelledImage]:
+        k = 0
+        while True:
+            yield self.frame(k)
+            k += 1
 
 
-def _pixel(world: World, x: float, y: float) -> tuple[int, int]:
-    col, row = world.geomap.enu_to_pixel(x, y)
-    rows, cols = world.geomap.shape
-    return min(rows - 1, max(0, int(row))), min(cols - 1, max(0, int(col)))
+def generate(count: int, *, seed: int = HELD_OUT_SEED, looks: str = "random") -> LabelledSet:
+    """``count`` labelled frames."""
+    frames = Frames(seed=seed, looks=looks)
+    return LabelledSet(Path(f"rendered-{looks}-seed{seed}"), [frames.frame(k) for k in range(count)])
 
 
-def write(samples: list[Sample], directory: Path) -> None:
-    """Save frames and a labels CSV (for looking at them, or for other tools)."""
-    directory.mkdir(parents=True, exist_ok=True)
-    lines = ["file,lighting,course,cone,forward_m,left_m"]
-    for k, sample in enumerate(samples):
-        name = f"frame{k:04d}.png"
-        cv2.imwrite(str(directory / name), sample.image)
-        lines += [f"{name},{sample.lighting},{sample.course},{t.name},{t.forward_m:.3f},{t.left_m:.3f}"
-                  for t in sample.cones] or [f"{name},{sample.lighting},{sample.course},,,"]  # fmt: skip
-    (directory / "labels.csv").write_text("\n".join(lines) + "\n")
+def write(labelled: LabelledSet, folder: Path) -> Path:
+    """Save a rendered set as a COCO folder (images/ and annotations.json); returns the labels file."""
+    camera = labelled.images[0].camera if labelled.images else None
+    return write_labels(
+        folder, ((i.file.name, i.image(), i.condition, i.cones) for i in labelled.images), camera=camera,
+        extra={"source": labelled.labels.name},
+    )  # fmt: skip

@@ -68,6 +68,10 @@ def lookup_tables(s: Similarity) -> tuple[NDArray[np.float32], NDArray[np.float3
     )
 
 
+CHROMA_L_REF = 128.0
+"""Lightness (8-bit) that chroma is scaled to."""
+
+
 @dataclass(frozen=True)
 class Camera:
     """Pinhole intrinsics of the frames (from ``CameraFrameHeader``)."""
@@ -96,6 +100,8 @@ class Detection:
     """Left positive."""
     whole: bool = True
     """The cone with its top (False: its body below the band only)."""
+    measure: str = "height"
+    """What the distance is from: the cone's height (Eq. 26), its body's width, or its tip's width (base cut off)."""
 
     @property
     def distance_m(self) -> float:
@@ -104,6 +110,23 @@ class Detection:
     @property
     def left_m(self) -> float:
         return self.forward_m * math.tan(self.bearing_rad)
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """Step 7's outcome for a segment."""
+
+    accepted: bool
+    whole: bool
+    """The whole cone (False: its body below the band)."""
+    angle_deg: float
+    """Between its regressed edge lines."""
+    ratio: float
+    """Height over base width."""
+    top_width_px: float
+    """Its width at its top row, from its widths and a cone's slope."""
+    widest: float = 1.0
+    """Where its widest row is, from its top (0) to its bottom (1)."""
 
 
 @dataclass
@@ -120,6 +143,10 @@ class Segment:
 
 
 KERNEL3 = np.ones((3, 3), np.uint8)
+SMALL_PX = 12
+"""Shorter segments are judged by their height to width (and a whole cone's tip and base) alone."""
+SMALL_TIP = 0.75
+"""A short whole cone's top row is at most this wide, of its widest."""
 
 
 def _slope(x: NDArray[np.int64], y: NDArray[np.float64]) -> float:
@@ -134,6 +161,8 @@ class Detector:
     def __init__(self, table: VisionTable) -> None:
         self.table = table
         self.luts = lookup_tables(table.similarity)
+        floor = max(1.0, table.segmentation.dark_floor)
+        self.chroma_gain = (CHROMA_L_REF / np.maximum(np.arange(256, dtype=np.float32), floor)).astype(np.float32)
         self.coefficients = {True: table.distance_coefficients, False: table.body_distance_coefficients}
 
     def preprocess(self, bgr: Image) -> Image:
@@ -142,12 +171,44 @@ class Detector:
         out = cv2.medianBlur(out, 3)
         return np.asarray(cv2.dilate(out, KERNEL3), np.uint8)
 
-    def similarity(self, lab: Image) -> NDArray[np.float32]:
-        """Step 3 on a Lab image."""
+    def lab(self, bgr: Image, frame: Image) -> Image:
+        """Steps 1 and 2 on ``bgr`` (part of ``frame``): preprocessed, unveiled, in CIELAB."""
+        processed = self.unveil(self.preprocess(bgr), frame)
+        return np.asarray(cv2.cvtColor(processed, cv2.COLOR_BGR2LAB), np.uint8)
+
+    def chroma(self, lab: Image) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]]:
+        """(Ours) L, and a and b as they would be at one lightness: the channels Algorithm 1 is applied to.
+
+        In CIELAB a colour made k times darker has L*, a* and b* all scaled by
+        the cube root of k (above L* 8, and roughly so through sRGB's toe), so
+        a*/L* and b*/L* hardly change with the light on the cone:
+        ``a' = 128 + (a - 128) L_ref / max(L, dark_floor)``, b likewise, L_ref
+        128, in floating point. The same orange at dusk, in a shadow and in
+        the sun; tan gravel, as light as a cone and far greyer, stays apart
+        from a dark cone. Region growing keeps the plain Lab (scaled chroma is
+        noisy where it is dark).
+        """
         L, a, b = cv2.split(lab)
-        s = cv2.LUT(L, self.luts[0])
-        s = cv2.multiply(s, cv2.LUT(a, self.luts[1]))
-        return np.asarray(cv2.multiply(s, cv2.LUT(b, self.luts[2])), np.float32)
+        gain = cv2.LUT(L, self.chroma_gain)
+        a2, b2 = (cv2.multiply(c.astype(np.float32) - 128.0, gain) + 128.0 for c in (a, b))
+        return np.asarray(L, np.float32), np.asarray(a2, np.float32), np.asarray(b2, np.float32)
+
+    def similarity(self, lab: Image) -> NDArray[np.float32]:
+        """Step 3 on a Lab image: Algorithm 1 on its chroma per lightness.
+
+        L goes through Algorithm 1's lookup table; a' and b' are continuous,
+        so their terms are evaluated as the trapezoid they are:
+        ``clip(min((v - min) / (min_optimal - min), (max - v) / (max - max_optimal)), 0, 1)``.
+        """
+        _L, a2, b2 = self.chroma(lab)
+        similarity = cv2.LUT(lab[..., 0], self.luts[0])
+        for value, bounds in ((a2, self.table.similarity.a), (b2, self.table.similarity.b)):
+            rise = 1.0 / (bounds.min_optimal - bounds.min)
+            fall = 1.0 / (bounds.max - bounds.max_optimal)
+            up = cv2.addWeighted(value, rise, value, 0.0, -bounds.min * rise)
+            down = cv2.addWeighted(value, -fall, value, 0.0, bounds.max * fall)
+            similarity = cv2.multiply(similarity, cv2.max(cv2.min(cv2.min(up, down), 1.0), 0.0))
+        return np.asarray(similarity, np.float32)
 
     def segments(self, lab: Image, similarity: NDArray[np.float32]) -> list[Segment]:
         """Steps 4 and 5: seeds, then region growing from one seed of each seed group."""
@@ -201,59 +262,123 @@ class Detector:
                 out.append(Segment(ys + ry, xs + rx))
         return out
 
-    @staticmethod
-    def merge(segments: list[Segment]) -> list[tuple[Segment, bool]]:
-        """Step 6: join each cone body to its top across the reflective band; (segment, whole cone?).
+    def group(self, segments: list[Segment], lab: Image) -> list[list[Segment]]:
+        """Step 6 (ours): the segments of one cone, as alternatives to try in turn (all of them first).
 
-        A top is a segment directly above a body: centred on it (within a
-        quarter of its width), at most 0.7 of its width, not taller than it,
-        and no further above it than its own height (the band is 0.1 m of the
-        cone's 0.457).
+        A cone comes apart in several segments: its white bands cut it into a
+        body, maybe a middle strip, and a top (*stacked*: centred above it,
+        narrower, no further above than 1.2 times its width, and the rows between
+        brighter than both, as a white band is; or touching it, as where a
+        shadow's edge crosses it); a side light or a shadow down its length,
+        or a post in front of it, cut it into a left and a right part (*side
+        by side*: the same rows, no further apart than 0.3 of its height); a
+        segment inside the box of those already taken is taken too (the strip
+        between a pair of bands).
+        The largest segment anchors a group, which takes every segment that
+        fits it until none does. Tried in turn: the whole group, the anchor
+        with the parts stacked on it, the anchor alone.
         """
+        seg = self.table.segmentation
         segments = sorted(segments, key=lambda s: -len(s.ys))
-        boxes = [s.box() for s in segments]
+        boxes = [_corners(s.box()) for s in segments]
+        lightness = [float(lab[s.ys, s.xs, 0].mean()) for s in segments]
         used: set[int] = set()
-        out: list[tuple[Segment, bool]] = []
-        for i, body in enumerate(segments):
+        out: list[list[Segment]] = []
+        for i in range(len(segments)):
             if i in used:
                 continue
-            bx, by, bw, bh = boxes[i]
-            top_index = None
-            for j, (tx, ty, tw, th) in enumerate(boxes):
-                if j == i or j in used:
-                    continue
-                gap = by - (ty + th)
-                centred = abs((tx + tw / 2) - (bx + bw / 2)) <= 0.25 * bw + 1
-                if centred and tw <= 0.7 * bw + 1 and th <= bh + 1 and -1 <= gap <= bh:
-                    top_index = j
-                    break
             used.add(i)
-            if top_index is None:
-                out.append((body, False))
-                continue
-            used.add(top_index)
-            top = segments[top_index]
-            out.append((Segment(np.concatenate((body.ys, top.ys)), np.concatenate((body.xs, top.xs))), True))
+            members, stacked = [i], [i]
+            box = boxes[i]
+            changed = True
+            while changed:
+                changed = False
+                for j in range(len(segments)):
+                    if j in used:
+                        continue
+                    inside = _contains(box, boxes[j])  # a middle strip between two bands, once top and body are in
+                    on_top = inside or self._stacked(box, boxes[j], lab, max(lightness[i], lightness[j]))
+                    if on_top or self._side_by_side(box, boxes[j], seg.side_gap_fraction):
+                        used.add(j)
+                        members.append(j)
+                        if on_top:
+                            stacked.append(j)
+                        box = _union(box, boxes[j])
+                        changed = True
+            alternatives = [members]
+            if len(stacked) < len(members):
+                alternatives.append(stacked)
+            if len(members) > 1:
+                alternatives.append([i])
+            out.append([_join([segments[k] for k in a]) for a in alternatives])
         return out
 
-    def shape(self, segment: Segment, whole: bool = True) -> tuple[bool, float, float]:
-        """Step 7: (accepted, angle between the edge lines in degrees, height over base width).
+    def _stacked(self, lower: Corners, upper: Corners, lab: Image, lightness: float) -> bool:
+        """``upper`` sits on ``lower`` (or ``lower`` under ``upper``) as a cone's top sits on its body."""
+        seg = self.table.segmentation
+        for low, up in ((lower, upper), (upper, lower)):
+            lw = low[2] - low[0] + 1
+            uw = up[2] - up[0] + 1
+            gap = low[1] - up[3] - 1
+            centred = abs((up[0] + up[2]) / 2 - (low[0] + low[2]) / 2) <= 0.25 * lw + 1
+            if not (centred and uw <= 0.9 * lw + 2 and -2 <= gap <= seg.stack_gap_fraction * lw + 2):
+                continue
+            if gap <= 1:
+                return True
+            centre, half = (up[0] + up[2]) / 2, max(1.0, 0.25 * uw)
+            band = lab[up[3] + 1 : low[1], int(centre - half) : int(centre + half) + 1, 0]
+            if band.size and float(band.mean()) >= lightness + seg.band_contrast:
+                return True
+        return False
 
-        ``whole``: the segment is the cone with its top; otherwise its body
-        below the band (height to width 0.8 instead of 1.6). The angle of two
-        lines regressed to a segment under 24 pixels tall is mostly
-        pixelation, so there only the ratio is checked.
+    @staticmethod
+    def _side_by_side(a: Corners, b: Corners, gap_fraction: float) -> bool:
+        height = max(a[3] - a[1], b[3] - b[1]) + 1
+        overlap = min(a[3], b[3]) - max(a[1], b[1]) + 1
+        gap = max(a[0], b[0]) - min(a[2], b[2]) - 1
+        shorter = min(a[3] - a[1], b[3] - b[1]) + 1
+        bottoms = abs(a[3] - b[3]) <= 0.15 * height + 2
+        return overlap >= 0.6 * shorter and bottoms and gap <= gap_fraction * height
+
+    def shape(self, segment: Segment, *, cut: str = "") -> Verdict:
+        """Step 7: is the segment a cone, whole or its body below the band?
+
+        The segment is turned onto its principal axis nearest the vertical and
+        measured row by row; it may lean by ``max_tilt_deg`` at most (a cone
+        stands upright and a rover's camera hardly rolls), and its rows must
+        be ``min_fill`` orange from their left to their right end (a pile of
+        leaves is not). A cone's width falls in a straight line from its
+        base to its tip, at a slope its shape gives (each row's width less
+        that slope times its depth below the top row is the tip's width; the
+        median of those is kept), and a segment whose widest row (smoothed over
+        three) is above ``min_widest`` of its height from its top is not a cone
+        (a hydrant's nozzles, a barrel's middle, a pile of leaves). It is
+        a whole cone when its top fifth is at most ``max_top_taper`` as wide
+        as its bottom fifth (a cone narrows to a point) and its height to width
+        fits an 18 inch cone's; the body below the band when its top is up to
+        ``max_body_taper`` as wide and its ratio fits the body's; anything
+        with parallel sides is neither. The angle between lines regressed to
+        its left and right edges must fit too. Under ``SMALL_PX`` rows the
+        taper and the straightness are pixelation: the ratio alone decides.
+        ``cut``: the frame's edge cuts it ("side": left or right; "bottom"):
+        then only the taper, the straightness and, for a side, a least
+        height to width are checked.
         """
         sh = self.table.shape
         ys, xs = segment.ys.astype(np.float64), segment.xs.astype(np.float64)
         cy, cx = ys.mean(), xs.mean()
-        cov = np.cov(np.vstack((xs - cx, ys - cy)))
-        _eigen, vectors = np.linalg.eigh(cov)
-        # the principal axis nearer the image's vertical: a cone's body alone is wider than tall
-        upright = vectors[:, int(np.argmax(np.abs(vectors[1, :])))]
-        tilt = math.atan2(upright[0], upright[1])  # its angle from the vertical
-        if abs(tilt) > math.pi / 2:
-            tilt -= math.copysign(math.pi, tilt)
+        tilt = 0.0
+        small = int(segment.ys.max() - segment.ys.min()) + 1 < SMALL_PX
+        if not cut and not small:  # a few rows have no axis to speak of
+            cov = np.cov(np.vstack((xs - cx, ys - cy)))
+            _eigen, vectors = np.linalg.eigh(cov)
+            # the principal axis nearer the image's vertical: a cone's body alone is wider than tall
+            upright = vectors[:, int(np.argmax(np.abs(vectors[1, :])))]
+            tilt = math.atan2(upright[0], upright[1])  # its angle from the vertical
+            if abs(tilt) > math.pi / 2:
+                tilt -= math.copysign(math.pi, tilt)
+            if abs(tilt) > math.radians(sh.max_tilt_deg):  # a cone stands upright; the camera hardly rolls
+                return Verdict(False, False, 0.0, 0.0, 0.0)
         c, s = math.cos(tilt), math.sin(tilt)
         # turn so that the major axis is vertical
         u = c * (xs - cx) - s * (ys - cy)
@@ -263,28 +388,97 @@ class Detector:
         rows, u = rows[order], u[order]
         unique, starts = np.unique(rows, return_index=True)
         if len(unique) < 4:
-            return False, 0.0, 0.0
+            return Verdict(False, False, 0.0, 0.0, 0.0)
         left = np.minimum.reduceat(u, starts)
         right = np.maximum.reduceat(u, starts)
+        widths = right - left + 1
+        fill = len(u) / float(widths.sum())  # a row of a cone is orange across; a pile of leaves is not
+        if fill < sh.min_fill and not small:
+            return Verdict(False, False, 0.0, 0.0, 0.0)
+        fifth = max(1, len(unique) // 5)
+        taper = float(widths[:fifth].mean() / widths[-fifth:].mean())
         m_left, m_right = _slope(unique, left), _slope(unique, right)
         angle = math.degrees(math.atan(m_right) - math.atan(m_left))  # positive when it widens downward
         height = float(unique[-1] - unique[0] + 1)
-        base = float(np.max(right - left) + 1)
+        base = float(np.max(widths))
         ratio = height / base
-        expected = (sh.height_m if whole else sh.band_bottom_m) / sh.base_width_m
+        # a cone's sides fall at a known slope: its width at its top row follows from every row's width
+        side_slope = (sh.base_width_m - sh.top_width_m) / sh.height_m
+        top_width = float(np.median(widths - side_slope * (unique - unique[0])))
+        smooth = np.convolve(widths, np.ones(3) / 3, mode="same") if len(widths) >= 3 else widths
+        span = max(1, int(unique[-1] - unique[0]))
+        widest = float(unique[int(np.argmax(smooth[1:-1])) + 1] - unique[0]) / span if len(widths) >= 3 else 1.0
+        whole_ratio = sh.height_m / sh.base_width_m
+        straight = small or widest >= sh.min_widest  # a hydrant's nozzles, a barrel's middle: not a cone
+        if cut:
+            whole = taper <= sh.max_top_taper
+            tall = cut == "bottom" or ratio >= sh.min_ratio * whole_ratio
+            return Verdict(taper <= sh.max_body_taper and straight and tall, whole, angle, ratio, top_width, widest)
+        if small:
+            whole = ratio >= 0.5 * (whole_ratio + sh.band_bottom_m / sh.base_width_m)
+            if whole and (widths[0] > SMALL_TIP * base or widest < 0.5):  # even a few rows show a tip and a base
+                return Verdict(False, True, angle, ratio, top_width, widest)
+        else:
+            whole = taper <= sh.max_top_taper
+            if not whole and not sh.max_top_taper < taper <= sh.max_body_taper:
+                return Verdict(False, False, angle, ratio, top_width, widest)
+        expected = whole_ratio if whole else sh.band_bottom_m / sh.base_width_m
         ratio_ok = sh.min_ratio * expected <= ratio <= sh.max_ratio * expected
         angle_ok = height < 24 or sh.min_angle_deg <= angle <= sh.max_angle_deg
-        return ratio_ok and angle_ok, angle, ratio
+        return Verdict(ratio_ok and angle_ok and straight, whole, angle, ratio, top_width, widest)
 
-    def distance(self, height_px: float, camera: Camera, whole: bool = True) -> tuple[float, float]:
+    def band_above(self, lab: Image, raw: Image, segment: Segment) -> bool:
+        """A white band right above a body and the cone's top above it.
+
+        The band: the rows above the body's top, at its middle, brighter than
+        it. The top: orange pixels (similarity above t_g) in the rows above
+        the band, looked for in the raw image ``raw`` (the preprocessing
+        erases a far cone's top, a few pixels wide).
+        """
+        x0, y0, w, h = segment.box()
+        rows = max(1, round(0.3 * h))
+        if y0 - rows < 0:
+            return False
+        strip = lab[y0 - rows : y0, x0 + w // 4 : x0 + w - w // 4, 0]
+        body = float(lab[segment.ys, segment.xs, 0].mean())
+        if not strip.size or float(strip.mean()) < body + self.table.segmentation.band_contrast:
+            return False
+        # the band is 0.5-1 of the body's height (a 4 in or a 6 in band, or a pair), the top 0.6-0.9 of it
+        first, last = y0 - round(2.2 * h) - 2, y0 - round(0.4 * h)
+        centre, half = x0 + w // 2, max(1, w // 4)
+        window = raw[max(0, first) : max(0, last), max(0, centre - half) : centre + half + 1]
+        if window.size == 0:
+            return False
+        lab_window = np.asarray(cv2.cvtColor(np.ascontiguousarray(window), cv2.COLOR_BGR2LAB), np.uint8)
+        return int((self.similarity(lab_window) > self.table.segmentation.t_g).sum()) >= 2
+
+    def unveil(self, processed: Image, frame: Image) -> Image:
+        """(Ours) take off a veil of glare or haze: each channel's black level (a low percentile of the frame)."""
+        sample = frame[::16, ::8].reshape(-1, 3)
+        k = int(len(sample) * self.table.segmentation.black_percentile / 100.0)
+        black = np.partition(sample, k, axis=0)[k].astype(np.float32)
+        if float(black.max()) < 4.0:
+            return processed
+        levels = np.arange(256, dtype=np.float32)[:, None]
+        table = np.clip((levels - black[None, :]) * 255.0 / np.maximum(1.0, 255.0 - black[None, :]), 0, 255)
+        return np.asarray(cv2.LUT(processed, table.astype(np.uint8).reshape(256, 1, 3)), np.uint8)
+
+    def distance(self, size_px: float, camera: Camera, whole: bool = True) -> tuple[float, float]:
         """Step 8: Eq. 26's a priori forward distance and its quadratic correction.
 
-        H is the cone's height, or the height of its body below the band when
-        the top was not found.
+        For a whole cone ``size_px`` is its height and H the cone's height
+        (Eq. 26). For its body alone (ours) it is the body's width and H the
+        cone's base width: the same pinhole relation across the image, since
+        how tall the body below the band is depends on the band layout and
+        its base width does not.
         """
-        field_of_view = height_px * (2.0 * math.atan(camera.height / (2.0 * camera.fy)) / camera.height)
         shape = self.table.shape
-        prior = (shape.height_m if whole else shape.band_bottom_m) / math.tan(field_of_view)
+        if whole:
+            field_of_view = size_px * (2.0 * math.atan(camera.height / (2.0 * camera.fy)) / camera.height)
+            prior = shape.height_m / math.tan(field_of_view)
+        else:
+            field_of_view = size_px * (2.0 * math.atan(camera.width / (2.0 * camera.fx)) / camera.width)
+            prior = shape.base_width_m / math.tan(field_of_view)
         c0, c1, c2 = self.coefficients[whole]
         return prior, c0 + c1 * prior + c2 * prior * prior
 
@@ -305,21 +499,67 @@ class Detector:
                 scale = math.sqrt(limit / (w * h))
                 size = (max(1, int(w * scale)), max(1, int(h * scale)))
                 image = np.asarray(cv2.resize(image, size, interpolation=cv2.INTER_LINEAR), np.uint8)
-        processed = self.preprocess(image)
-        lab = np.asarray(cv2.cvtColor(processed, cv2.COLOR_BGR2LAB), np.uint8)
+        lab = self.lab(image, bgr)
+        rows, cols = lab.shape[:2]
+        left_edge, right_edge = ox == 0, ox + round(cols / scale) >= camera.width - 1
+        bottom_edge = oy + round(rows / scale) >= camera.height - 1
         found = []
-        for segment, whole in self.merge(self.segments(lab, self.similarity(lab))):
-            accepted, angle, ratio = self.shape(segment, whole)
-            if not accepted:
-                continue
-            bx, by, bw, bh = segment.box()
-            box = (ox + int(bx / scale), oy + int(by / scale), max(1, round(bw / scale)), max(1, round(bh / scale)))
-            prior, forward = self.distance(box[3], camera, whole)
-            if not 0.0 < forward <= self.table.tracking.max_distance_m:
-                continue
-            if not whole and forward < self.table.shape.body_min_distance_m:
-                continue  # this near, a cone's top is big enough to be found: an orange thing, not a cone
-            centre = box[0] + box[2] / 2.0
-            bearing = math.atan((camera.cx - centre) / camera.fx)
-            found.append(Detection(box, len(segment.ys), angle, ratio, prior, forward, bearing, whole))
+        for alternatives in self.group(self.segments(lab, self.similarity(lab)), lab):
+            for segment in alternatives:
+                bx, by, bw, bh = segment.box()
+                side = (left_edge and bx <= 1) or (right_edge and bx + bw >= cols - 1)
+                cut = "side" if side else "bottom" if bottom_edge and by + bh >= rows - 1 else ""
+                verdict = self.shape(segment, cut=cut)
+                if not verdict.accepted:
+                    continue
+                whole = verdict.whole
+                box = (ox + int(bx / scale), oy + int(by / scale), max(1, round(bw / scale)), max(1, round(bh / scale)))
+                measure = "height" if whole else "width"
+                if cut == "bottom" and whole:  # its base is out of the frame: the width of its tip tells the scale
+                    measure = "tip"
+                    top_width = max(1.0, verdict.top_width_px / scale)
+                    prior = forward = camera.fx * self.table.shape.top_width_m / top_width
+                elif whole:
+                    prior, forward = self.distance(box[3], camera, whole)
+                else:  # the body's height depends on the band layout, its base width does not
+                    prior, forward = self.distance(box[2], camera, whole)
+                    full = round(box[2] * self.table.shape.height_m / self.table.shape.base_width_m)
+                    box = (box[0], box[1] + box[3] - full, box[2], full)  # the whole cone it is the body of
+                if not 0.0 < forward <= self.table.tracking.max_distance_m:
+                    continue
+                if not whole and (
+                    forward < self.table.shape.body_min_distance_m or not self.band_above(lab, image, segment)
+                ):
+                    continue  # near, a cone's top is big enough to be found; and a body has a band on it
+                centre = box[0] + box[2] / 2.0
+                bearing = math.atan((camera.cx - centre) / camera.fx)
+                found.append(
+                    Detection(
+                        box, len(segment.ys), verdict.angle_deg, verdict.ratio, prior, forward, bearing, whole, measure
+                    )
+                )
+                break
         return sorted(found, key=lambda d: d.forward_m)
+
+
+Corners = tuple[int, int, int, int]
+"""x0, y0, x1, y1 of a box, inclusive."""
+
+
+def _corners(box: tuple[int, int, int, int]) -> Corners:
+    x, y, w, h = box
+    return x, y, x + w - 1, y + h - 1
+
+
+def _contains(outer: Corners, inner: Corners) -> bool:
+    return outer[0] <= inner[0] and outer[1] <= inner[1] and inner[2] <= outer[2] and inner[3] <= outer[3]
+
+
+def _union(a: Corners, b: Corners) -> Corners:
+    return min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])
+
+
+def _join(parts: list[Segment]) -> Segment:
+    if len(parts) == 1:
+        return parts[0]
+    return Segment(np.concatenate([p.ys for p in parts]), np.concatenate([p.xs for p in parts]))

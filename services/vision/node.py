@@ -26,6 +26,7 @@ from schemas.catalog import Search
 from schemas.messages import Bumper, CameraFrameHeader, TargetTrack, WheelOdometry
 from services.common.node import Frame, Node
 from services.common.service import service_main
+from services.vision.calibrate import apply as apply_calibration
 from services.vision.calibrate import read as read_calibration
 from services.vision.detector import Camera, Detector
 from services.vision.settings import VisionSettings, VisionTable
@@ -42,8 +43,7 @@ class Vision:
 
     def __init__(self, node: Node, table: VisionTable) -> None:
         if table.calibration is not None:
-            whole, body = read_calibration(table.calibration)
-            table = table.model_copy(update={"distance_coefficients": whole, "body_distance_coefficients": body})
+            table = apply_calibration(table, read_calibration(table.calibration))
         self.node, self.table = node, table
         self.detector = Detector(table)
         self.tracker = Tracker(table.tracking, table.shape)

@@ -25,11 +25,16 @@ class Bounds(Section):
 
 
 class Similarity(Section):
-    """Colour similarity (Algorithm 1), tuned to an orange cone under day, dusk and headlight."""
+    """Colour similarity (Algorithm 1) on L and the chroma per lightness (``Detector.chroma``).
 
-    L: Bounds = Field(default_factory=lambda: Bounds(min=5, min_optimal=18, max_optimal=225, max=250))
-    a: Bounds = Field(default_factory=lambda: Bounds(min=140, min_optimal=150, max_optimal=200, max=220))
-    b: Bounds = Field(default_factory=lambda: Bounds(min=140, min_optimal=150, max_optimal=212, max=230))
+    The defaults are ``magellan vision calibrate`` on the rendered tuning split
+    (600 frames, seed 0: seven kinds of light, four band layouts,
+    distractors); a team fits its own from labelled photos of its cones.
+    """
+
+    L: Bounds = Field(default_factory=lambda: Bounds(min=1, min_optimal=10, max_optimal=177, max=262))
+    a: Bounds = Field(default_factory=lambda: Bounds(min=160, min_optimal=161, max_optimal=279, max=323))
+    b: Bounds = Field(default_factory=lambda: Bounds(min=174, min_optimal=175, max_optimal=218, max=225))
 
 
 class Segmentation(Section):
@@ -42,6 +47,21 @@ class Segmentation(Section):
     max_seeds: int = Field(default=64, ge=1, description="Seed regions grown per frame at most.")
     min_seed_pixels: int = Field(default=3, ge=1, description="Smaller seed groups are noise, not grown.")
     horizon_margin_px: int = Field(default=40, ge=0, description="A full frame is searched from this far above cy.")
+    black_percentile: float = Field(
+        default=0.5, ge=0.0, le=20.0, description="Percentile of each channel taken as the veil's black level, %."
+    )
+    dark_floor: float = Field(
+        default=24.0, ge=1.0, le=255.0, description="L (0-255) below which chroma is no longer scaled up."
+    )
+    band_contrast: float = Field(
+        default=10.0, ge=0.0, description="A white band is this much lighter (L, 0-255) than the orange it divides."
+    )
+    stack_gap_fraction: float = Field(
+        default=1.2, ge=0.0, description="A cone's top is at most this far above its body, of the body's width."
+    )
+    side_gap_fraction: float = Field(
+        default=0.3, ge=0.0, description="Two sides of one cone are at most this far apart, of its height."
+    )
 
 
 class Shape(Section):
@@ -50,11 +70,25 @@ class Shape(Section):
     height_m: float = Field(default=0.457, gt=0.0, description="Cone height, m (18 in).")
     base_width_m: float = Field(default=0.28, gt=0.0, description="Cone width at the base, m.")
     band_bottom_m: float = Field(default=0.22, gt=0.0, description="Height of the reflective band's lower edge, m.")
-    body_min_distance_m: float = Field(default=7.0, ge=0.0, description="A body without its top, at least this far.")
+    body_min_distance_m: float = Field(default=9.0, ge=0.0, description="A body without its top, at least this far.")
     min_angle_deg: float = Field(default=8.0, ge=0.0, description="Angle between the edge lines, at least.")
     max_angle_deg: float = Field(default=55.0, gt=0.0, description="... and at most.")
-    min_ratio: float = Field(default=0.6, gt=0.0, description="Height over base width, of the expected, at least.")
-    max_ratio: float = Field(default=1.9, gt=0.0, description="... and at most.")
+    min_ratio: float = Field(default=0.65, gt=0.0, description="Height over base width, of the expected, at least.")
+    max_ratio: float = Field(default=1.45, gt=0.0, description="... and at most.")
+    top_width_m: float = Field(default=0.05, gt=0.0, description="Cone width at its tip, m.")
+    max_tilt_deg: float = Field(default=15.0, ge=0.0, le=90.0, description="A cone leans this much at most, deg.")
+    min_fill: float = Field(
+        default=0.8, ge=0.0, le=1.0, description="Share of a cone's rows, end to end, that is orange, at least."
+    )
+    min_widest: float = Field(
+        default=0.6, ge=0.0, le=1.0, description="A cone's widest row is at least this far down it, of its height."
+    )
+    max_top_taper: float = Field(
+        default=0.58, gt=0.0, description="A whole cone's top fifth is at most this wide, of its bottom fifth."
+    )
+    max_body_taper: float = Field(
+        default=0.92, gt=0.0, description="A body's top is at most this wide, of its bottom (wider: parallel sides)."
+    )
 
 
 class Tracking(Section):
@@ -81,11 +115,12 @@ class VisionTable(Section):
     tracking: Tracking = Field(default_factory=Tracking)
     calibration: Path | None = Field(default=None, description="Distance correction file (magellan vision calibrate).")
     distance_coefficients: tuple[float, float, float] = Field(
-        default=(0.0519, 0.9426, -0.00181),
-        description="d = c0 + c1 d_prior + c2 d_prior^2 (Eq. 26 corrected), for a whole cone; fitted on the renderer.",
+        default=(0.1020, 0.8662, -0.0004),
+        description="d = c0 + c1 d_prior + c2 d_prior^2 (Eq. 26 corrected), whole cones; fitted on the tuning split.",
     )
     body_distance_coefficients: tuple[float, float, float] = Field(
-        default=(-2.5747, 1.4692, -0.0314), description="The same, when only the body below the band was segmented."
+        default=(-0.1404, 0.9295, -0.0104),
+        description="The same from a body's width, when only the body was segmented.",
     )
     wheel_radius_m: float = Field(default=0.10, gt=0.0, le=1.0, description="For the odometry of Eq. 27.")
     half_track_m: float = Field(default=0.25, gt=0.0, le=2.0)

@@ -1,17 +1,24 @@
-"""Benchmark: the paper's cone detector against a plain HSV-threshold detector on the same frames (issue 6).
+"""Benchmark: the cone detector on the held-out split of the harder rendered set (issue 17), beside the
+round-one detector and an HSV-threshold baseline, in the same run.
 
 Run: ``make bench`` or ``.venv/bin/python tests/bench/bench_vision.py [--frames N] [--seed S]``.
 
-Frames: 640x480 from the simulator's renderer (``services/vision/dataset.py``),
-day, dusk and night, three courses (an open field; a dark trailer and an
-orange ball as distractor; walls and an orange bin), cones at 1-16 m and
-+-25 degrees, one frame in six with no cone. Figures per lighting and
-detector: recall of cones within 15 m, frames with a false detection,
-mean distance error (relative) and bearing error of the matched ones, and
-milliseconds per frame for the full frame and for a region of interest
-around the true cone (as the tracker's would be). Targets: full frame <= 4 ms
-median, ROI <= 1 ms; recall >= 95 %; false detections in <= 1 % of frames;
-distance error <= 5 %; bearing error <= 1 degree.
+Frames: 640x480 from ``services/vision/dataset.py`` with a random look per frame
+(seven kinds of light, exposure and white balance, noise, blur, JPEG quality,
+textured ground, backdrops, four band layouts, base plates, orange
+distractors, occluders, near cones and cones cut by the frame's edge), seed
+1000 by default: the held-out split, which nothing was tuned on (the shipped
+colour bounds and distance correction are fitted on seed 0). Figures per
+condition and detector, by ``magellan vision eval``'s matching rule: recall
+of cones at least half visible within 15 m, false cones per frame, distance
+error (median, p90), milliseconds per full frame (median); and for the
+paper's detector the region of interest the tracker would search. Then the
+same on the simulator's own camera (``looks="plain"``). Targets: recall >= 95 %,
+<= 0.05 false cones per frame, distance error <= 8 % at the median, full
+frame <= 4 ms median.
+
+``round-one`` is the detector as it stood before issue 17
+(``tests/bench/round_one_detector.py``, its bounds fitted on the plain renderer).
 """
 
 from __future__ import annotations
@@ -27,62 +34,92 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from services.vision.baseline import detect_hsv  # noqa: E402
-from services.vision.dataset import LIGHTS, generate  # noqa: E402
-from services.vision.detector import Detector  # noqa: E402
-from services.vision.settings import VisionTable  # noqa: E402
+from services.vision.dataset import HELD_OUT_SEED, generate  # noqa: E402
+from services.vision.detector import Camera, Detector  # noqa: E402
+from services.vision.evaluate import evaluate, iou  # noqa: E402
+from services.vision.labels import LabelledImage  # noqa: E402
+from services.vision.settings import Bounds, Segmentation, Shape, Similarity, VisionTable  # noqa: E402
 from services.vision.tracker import Tracker  # noqa: E402
+from tests.bench import round_one_detector  # noqa: E402
 
-MATCH_RAD = math.radians(3.0)
+TARGETS = {"recall": 0.95, "false_per_frame": 0.05, "distance_median": 0.08, "full_ms": 4.0}
+
+
+def round_one_table() -> VisionTable:
+    """The round-one detector's own numbers (its bounds and corrections, fitted on the plain renderer)."""
+    return VisionTable(
+        similarity=Similarity(
+            L=Bounds(min=5, min_optimal=18, max_optimal=225, max=250),
+            a=Bounds(min=140, min_optimal=150, max_optimal=200, max=220),
+            b=Bounds(min=140, min_optimal=150, max_optimal=212, max=230),
+        ),
+        segmentation=Segmentation(),
+        shape=Shape(min_ratio=0.6, max_ratio=1.9, body_min_distance_m=7.0),
+        distance_coefficients=(0.0519, 0.9426, -0.00181),
+        body_distance_coefficients=(-2.5747, 1.4692, -0.0314),
+    )
+
+
+def camera_of_set(image: LabelledImage) -> Camera:
+    """Rendered frames carry their camera."""
+    assert image.camera is not None
+    return image.camera
+
+
+def roi_ms(detector: Detector, labelled: object) -> float:
+    """Median time of a search in the tracker's region of interest around each matched cone."""
+    times = []
+    table = detector.table
+    for image in labelled.images:  # type: ignore[attr-defined]
+        found = detector.detect(image.image(), image.camera)
+        for cone in image.cones:
+            match = max(found, key=lambda d: iou(d.box, cone.box), default=None)
+            if match is None or iou(match.box, cone.box) < 0.35:
+                continue
+            tracker = Tracker(table.tracking, table.shape)
+            tracker.update(match, 0.0)
+            tracker.P[0, 0] = tracker.P[2, 2] = 0.1
+            roi = tracker.roi(image.camera)
+            if roi is not None:
+                start = time.perf_counter()
+                detector.detect(image.image(), image.camera, roi)
+                times.append(1000 * (time.perf_counter() - start))
+    return statistics.median(times) if times else math.nan
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--frames", type=int, default=360)
-    parser.add_argument("--seed", type=int, default=11)
+    parser.add_argument("--frames", type=int, default=420)
+    parser.add_argument("--seed", type=int, default=HELD_OUT_SEED)
     args = parser.parse_args()
-    print(f"  rendering {args.frames} labelled frames ...", file=sys.stderr, flush=True)
-    samples, camera = generate(args.frames, seed=args.seed)
-    table = VisionTable()
-    detector = Detector(table)
-    print(f"bench_vision: {len(samples)} frames 640x480, seed {args.seed}")
-    header = f"{'detector':8s} {'light':6s} {'cones':>6s} {'recall %':>9s} {'false %':>8s} {'dist err %':>11s} "
-    print(header + f"{'bearing deg':>12s} {'full ms':>8s} {'roi ms':>7s}")
-    for name in ("paper", "hsv"):
-        for light in (*LIGHTS, "all"):
-            chosen = [s for s in samples if light in ("all", s.lighting)]
-            cones = hits = false_frames = 0
-            dist_err, bear_err, full_ms, roi_ms = [], [], [], []
-            for sample in chosen:
-                start = time.perf_counter()
-                found = detector.detect(sample.image, camera) if name == "paper" else detect_hsv(sample.image, camera)
-                full_ms.append(1000 * (time.perf_counter() - start))
-                near = [c for c in sample.cones if c.distance_m <= 15.0]
-                cones += len(near)
-                for truth in near:
-                    match = [d for d in found if abs(d.bearing_rad - truth.bearing_rad) < MATCH_RAD]
-                    if match:
-                        hits += 1
-                        d = match[0]
-                        dist_err.append(abs(d.distance_m - truth.distance_m) / truth.distance_m)
-                        bear_err.append(abs(math.degrees(d.bearing_rad - truth.bearing_rad)))
-                        if name == "paper":
-                            tracker = Tracker(table.tracking, table.shape)
-                            tracker.update(d, 0.0)
-                            tracker.P[0, 0] = tracker.P[2, 2] = 0.1
-                            roi = tracker.roi(camera)
-                            if roi is not None:
-                                start = time.perf_counter()
-                                detector.detect(sample.image, camera, roi)
-                                roi_ms.append(1000 * (time.perf_counter() - start))
-                if any(all(abs(d.bearing_rad - c.bearing_rad) >= MATCH_RAD for c in sample.cones) for d in found):
-                    false_frames += 1
-            recall = 100 * hits / cones if cones else math.nan
-            false_pct = 100 * false_frames / len(chosen)
-            distance = 100 * statistics.mean(dist_err or [math.nan])
-            bearing = statistics.mean(bear_err or [math.nan])
-            roi_median = statistics.median(roi_ms) if roi_ms else math.nan
-            print(f"{name:8s} {light:6s} {cones:6d} {recall:9.1f} {false_pct:8.1f} {distance:11.2f} {bearing:12.2f} "
-                  f"{statistics.median(full_ms):8.2f} {roi_median:7.2f}")  # fmt: skip
+    paper = Detector(VisionTable())
+    old = round_one_detector.Detector(round_one_table())
+    detectors = [("paper", paper), ("round-one", old.detect), ("hsv", detect_hsv)]
+    summary = {}
+    for looks in ("random", "plain"):
+        print(f"  rendering {args.frames} labelled frames ({looks}, seed {args.seed}) ...", file=sys.stderr, flush=True)
+        labelled = generate(args.frames, seed=args.seed, looks=looks)
+        title = "the harder rendered set" if looks == "random" else "the simulator's own camera"
+        print(f"\nbench_vision: {title}, {len(labelled.images)} frames 640x480, seed {args.seed} (held out)")
+        for k, (name, detect) in enumerate(detectors):
+            report = evaluate(labelled, detect, default_camera=camera_of_set)
+            rows = report.table(name)
+            print("\n".join(rows if k == 0 else rows[1:]))
+            if looks == "random" and name == "paper":
+                summary = {
+                    "recall": report.by_condition["all"].recall,
+                    "false_per_frame": report.by_condition["all"].false_per_frame,
+                    "distance_median": report.by_condition["all"].error(0.5),
+                    "full_ms": report.by_condition["all"].median_ms,
+                    "roi_ms": roi_ms(paper, labelled),
+                }
+    print("\ntargets on the harder set's held-out split (paper):")
+    print(f"{'figure':18s} {'measured':>9s} {'target':>8s}  met")
+    for key, target in TARGETS.items():
+        value = summary[key]
+        met = value >= target if key == "recall" else value <= target
+        print(f"{key:18s} {value:9.3f} {target:8.3f}  {'yes' if met else 'NO'}")
+    print(f"{'roi_ms':18s} {summary['roi_ms']:9.3f}")
     return 0
 
 

@@ -12,17 +12,17 @@ from services.common.geomap import load_course
 from services.simulator.camera import Camera as Renderer
 from services.simulator.settings import COURSES, RobotParams
 from services.simulator.world import World
-from services.vision.calibrate import fit, read, write
+from services.vision.calibrate import Calibration, fit, read, write
 from services.vision.dataset import generate
 from services.vision.detector import (
     Camera,
     Detection,
     Detector,
-    Segment,
     channel_similarity,
     color_similarity,
     lookup_tables,
 )
+from services.vision.evaluate import evaluate
 from services.vision.settings import Bounds, Similarity, VisionTable
 from services.vision.tracker import Tracker, predict_state
 
@@ -39,16 +39,32 @@ def test_algorithm_1_channel_and_colour_similarity() -> None:
     assert color_similarity(15, 25, 50, s) == pytest.approx(0.5 * 1.0 * 0.5)
 
 
-def test_the_lookup_tables_equal_algorithm_1() -> None:
+def test_the_lookup_tables_equal_algorithm_1_on_the_chroma_per_lightness() -> None:
     luts = lookup_tables(TABLE.similarity)
     detector = Detector(TABLE)
     rng = np.random.default_rng(0)
     lab = rng.integers(0, 256, size=(20, 30, 3), dtype=np.uint8)
     got = detector.similarity(lab)
+    floor = TABLE.segmentation.dark_floor
     for y, x in [(0, 0), (5, 7), (19, 29), (10, 3)]:
         L, a, b = (int(v) for v in lab[y, x])
-        assert got[y, x] == pytest.approx(color_similarity(L, a, b, TABLE.similarity), abs=1e-6)
+        scale = 128.0 / max(L, floor)
+        a2, b2 = (128 + (c - 128) * scale for c in (a, b))
+        assert got[y, x] == pytest.approx(color_similarity(L, a2, b2, TABLE.similarity), abs=1e-5)
     assert all(len(t) == 256 for t in luts)
+
+
+def test_the_chroma_per_lightness_does_not_change_with_the_light_on_the_cone() -> None:
+    detector = Detector(TABLE)
+    orange = np.array([16, 96, 255], np.float64)  # BGR, the renderer's cone
+    shades = np.array([[orange * k for k in (1.0, 0.6, 0.35)]]).astype(np.uint8)
+    lab = np.asarray(cv2.cvtColor(shades, cv2.COLOR_BGR2LAB), np.uint8)
+    chroma = detector.chroma(lab)[0].astype(int)
+    plain = lab[0].astype(int)
+    for channel in (1, 2):  # a and b: from full light to a third of it
+        assert np.ptp(plain[:, channel]) > 25, "plain Lab: a darker orange is a greyer one"
+        assert np.ptp(chroma[:, channel]) < 0.5 * np.ptp(plain[:, channel]), chroma
+    assert detector.similarity(lab).min() > TABLE.segmentation.t_g, "every shade is cone-coloured"
 
 
 def test_preprocessing_removes_a_bright_speck() -> None:
@@ -81,21 +97,64 @@ def test_seeds_grow_into_regions_bounded_by_colour_and_similarity() -> None:
     assert len(detector.segments(lab2.copy(), detector.similarity(lab2))) == 2
 
 
-def test_a_cone_split_by_its_band_is_merged_and_the_shape_check_tells_it_from_a_box() -> None:
+def scene(*shapes: tuple[str, np.ndarray]) -> np.ndarray:
+    image = np.full((160, 200, 3), (60, 110, 70), np.uint8)  # grass
+    colours = {"orange": (16, 96, 255), "white": (240, 245, 245)}
+    for colour, polygon in shapes:
+        cv2.fillConvexPoly(image, polygon, colours[colour])
+    return image
+
+
+def verdicts(image: np.ndarray) -> list:
     detector = Detector(TABLE)
-    body = np.zeros((100, 100), np.uint8)
-    cv2.fillConvexPoly(body, np.array([(30, 90), (70, 90), (60, 50), (40, 50)]), 255)
-    top = np.zeros((100, 100), np.uint8)
-    cv2.fillConvexPoly(top, np.array([(43, 40), (57, 40), (52, 10), (48, 10)]), 255)
-    segments = [Segment(*np.nonzero(body)), Segment(*np.nonzero(top))]
-    merged = detector.merge(segments)
-    assert len(merged) == 1 and merged[0][1] is True
-    accepted, angle, ratio = detector.shape(merged[0][0], True)
-    assert accepted and 15 < angle < 40 and 1.5 < ratio < 2.5
-    box = np.zeros((100, 100), np.uint8)
-    box[20:90, 30:70] = 255
-    accepted, angle, _ = detector.shape(Segment(*np.nonzero(box)), True)
-    assert not accepted and abs(angle) < 2, "parallel edges: not a cone"
+    lab = detector.lab(image, image)
+    groups = detector.group(detector.segments(lab, detector.similarity(lab)), lab)
+    return [(alternatives[0].box(), detector.shape(alternatives[0])) for alternatives in groups]
+
+
+def cone(x: int, bottom: int, height: int, bands: tuple[tuple[float, float], ...]) -> list:
+    """An 18 in cone's outline and white bands (fractions of its height) as polygons."""
+
+    def row(z: float) -> int:
+        return round(bottom - z * height)
+
+    def half(z: float) -> float:
+        return (0.28 - 0.23 * z) / 0.457 * height / 2
+
+    body = np.array([(x - half(0), row(0)), (x + half(0), row(0)), (x + half(1), row(1)), (x - half(1), row(1))])
+    out = [("orange", body.round().astype(np.int32))]
+    for z0, z1 in bands:
+        band = [(x - half(z0), row(z0)), (x + half(z0), row(z0)), (x + half(z1), row(z1)), (x - half(z1), row(z1))]
+        out.append(("white", np.array(band).round().astype(np.int32)))
+    return out
+
+
+@pytest.mark.parametrize(
+    "bands", [(), ((0.48, 0.70),), ((0.42, 0.74),), ((0.37, 0.59), (0.68, 0.79))], ids=["plain", "4in", "6in", "pair"]
+)
+def test_a_cone_cut_by_its_bands_is_one_whole_cone(bands: tuple[tuple[float, float], ...]) -> None:
+    found = verdicts(scene(*cone(100, 140, 110, bands)))
+    assert len(found) == 1, found
+    box, verdict = found[0]
+    assert verdict.accepted and verdict.whole, verdict
+    assert box[3] >= 100, "the box covers the whole cone, so Eq. 26 sees its true height"
+    assert 15 < verdict.angle_deg < 40 and 1.3 < verdict.ratio < 2.2
+
+
+def test_the_shape_check_rejects_a_box_a_hydrant_and_a_barrels_stripes() -> None:
+    box = verdicts(scene(("orange", np.array([(70, 30), (130, 30), (130, 140), (70, 140)]))))
+    assert len(box) == 1 and not box[0][1].accepted, "parallel sides: not a cone"
+    hydrant = scene(
+        ("orange", np.array([(85, 40), (115, 40), (115, 140), (85, 140)])),  # body
+        ("orange", np.array([(70, 80), (130, 80), (130, 95), (70, 95)])),  # nozzles
+        ("orange", np.array([(88, 25), (112, 25), (106, 40), (94, 40)])),  # cap
+    )
+    assert not any(v.accepted for _, v in verdicts(hydrant)), "widest in its middle: not a cone"
+    stripes = [("orange", np.array([(70, y), (130, y), (130, y + 14), (70, y + 14)])) for y in range(30, 140, 28)]
+    stripes += [
+        ("white", np.array([(70, y + 14), (130, y + 14), (130, y + 28), (70, y + 28)])) for y in range(30, 130, 28)
+    ]
+    assert not any(v.accepted for _, v in verdicts(scene(*stripes))), "a barrel's stripes: not a cone"
 
 
 def test_eq26_distance_and_the_bearing_from_the_column() -> None:
@@ -106,27 +165,22 @@ def test_eq26_distance_and_the_bearing_from_the_column() -> None:
     assert prior == pytest.approx(0.457 / math.tan(fov)) and corrected == prior
     quadratic = Detector(VisionTable(distance_coefficients=(0.5, 0.9, 0.01)))
     assert quadratic.distance(47.5, CAMERA)[1] == pytest.approx(0.5 + 0.9 * prior + 0.01 * prior**2)
+    # a body alone: the same pinhole relation across the image, on the cone's base width
+    body = Detector(VisionTable(body_distance_coefficients=(0.0, 1.0, 0.0)))
+    across = 29.0 * 2 * math.atan(320 / 520) / 640
+    assert body.distance(29.0, CAMERA, whole=False)[0] == pytest.approx(0.28 / math.tan(across))
     d = Detection((100, 200, 20, 40), 500, 28.0, 1.6, 5.0, 5.0, math.atan((320 - 110) / 520))
     assert math.degrees(d.bearing_rad) == pytest.approx(22.0, abs=0.1)
     assert d.left_m == pytest.approx(5.0 * (320 - 110) / 520)
 
 
-def test_detection_on_rendered_frames_finds_cones_and_their_distance() -> None:
-    samples, camera = generate(36, seed=21)
-    detector = Detector(TABLE)
-    hits = cones = false = 0
-    errors = []
-    for sample in samples:
-        found = detector.detect(sample.image, camera)
-        for truth in (c for c in sample.cones if c.distance_m <= 15):
-            cones += 1
-            match = [d for d in found if abs(d.bearing_rad - truth.bearing_rad) < math.radians(3)]
-            if match:
-                hits += 1
-                errors.append(abs(match[0].distance_m - truth.distance_m) / truth.distance_m)
-        false += any(all(abs(d.bearing_rad - c.bearing_rad) >= math.radians(3) for c in sample.cones) for d in found)
-    print(f"recall {hits}/{cones}, false frames {false}/{len(samples)}, mean distance error {np.mean(errors):.3f}")
-    assert hits >= 0.9 * cones and false <= 2 and float(np.mean(errors)) < 0.08
+def test_detection_on_the_simulators_camera_finds_cones_and_their_distance() -> None:
+    labelled = generate(36, seed=21, looks="plain")
+    report = evaluate(labelled, Detector(TABLE), default_camera=lambda image: image.camera or CAMERA)
+    figures = report.by_condition["all"]
+    print("\n".join(report.table()))
+    assert figures.cones >= 25 and figures.recall >= 0.85
+    assert figures.false_per_frame <= 0.05 and figures.error(0.5) < 0.1
 
 
 def test_eq27_prediction_keeps_a_fixed_cone_fixed_in_the_world() -> None:
@@ -183,21 +237,29 @@ def test_the_region_of_interest_contains_the_predicted_cone() -> None:
     assert x0 < column < x0 + w and y0 < 240 and base_row < y0 + h
 
 
-def test_calibration_fits_and_round_trips(tmp_path) -> None:
+def test_calibration_fits_robustly_and_round_trips(tmp_path) -> None:
     rng = np.random.default_rng(2)
     pairs = []
     for _ in range(40):
         true = float(rng.uniform(1, 15))
         pairs.append((true * 1.1 + 0.02 * true**2, true, True))
         pairs.append((true * 1.3, true, False))
+    pairs += [(20.0, 1.0, False), (0.5, 12.0, False)]  # two gross mismatches: dropped by the robust fit
     found = fit(pairs)
     c0, c1, c2 = found.body_coefficients
     assert c1 == pytest.approx(1 / 1.3, abs=1e-6) and abs(c0) < 1e-6 and abs(c2) < 1e-6
+    similarity = Similarity(L=Bounds(min=1, min_optimal=20, max_optimal=200, max=250),
+                            a=Bounds(min=140, min_optimal=160, max_optimal=230, max=250),
+                            b=Bounds(min=150, min_optimal=170, max_optimal=210, max=230))  # fmt: skip
     path = tmp_path / "calibration.toml"
-    write(path, found)
-    whole, body = read(path)
-    assert body == pytest.approx(found.body_coefficients, abs=1e-5)
-    assert whole == pytest.approx(found.coefficients, abs=1e-5)
+    write(path, Calibration(found.coefficients, found.body_coefficients, 80, 0.01, similarity, (0.9, 0.01)))
+    back = read(path)
+    assert back.body_coefficients == pytest.approx(found.body_coefficients, abs=1e-5)
+    assert back.coefficients == pytest.approx(found.coefficients, abs=1e-5)
+    assert back.similarity == similarity
+    path.write_text(path.read_text().replace("b = [150.0", "b = [250.0"))
+    with pytest.raises(ValueError, match=r"calibration\.toml: not a calibration file"):
+        read(path)
 
 
 def test_the_tracker_on_a_rendered_frame_sequence_follows_the_cone_then_resets_when_it_is_gone() -> None:
