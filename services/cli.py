@@ -491,42 +491,6 @@ vision_app = typer.Typer(
 app.add_typer(vision_app, name="vision")
 
 
-@vision_app.command("detect")
-def vision_detect(
-    image: Annotated[Path, typer.Argument(help="an image file (PNG, JPEG)")],
-    output: Annotated[
-        Path | None, typer.Option("-o", "--output", help="annotated copy (default IMAGE-detect.png)")
-    ] = None,
-    fx: Annotated[float, typer.Option(help="focal length, pixels (the simulated camera's by default)")] = 520.0,
-) -> None:
-    """Run the cone detector on IMAGE and write an annotated copy."""
-    import cv2  # noqa: PLC0415
-    import numpy as np  # noqa: PLC0415
-
-    from services.vision.detector import Camera, Detector  # noqa: PLC0415
-    from services.vision.settings import VisionTable  # noqa: PLC0415
-
-    frame = cv2.imread(str(image), cv2.IMREAD_COLOR)
-    if frame is None:
-        errors.print(f"[red]{image}: not a readable image[/red]")
-        raise typer.Exit(1)
-    rows, cols = frame.shape[:2]
-    camera = Camera(cols, rows, fx, fx, cols / 2, rows / 2)
-    found = Detector(VisionTable()).detect(np.asarray(frame, np.uint8), camera)
-    for d in found:
-        x, y, w, h = d.box
-        cv2.rectangle(frame, (x, y), (x + w, y + h), (255, 255, 0), 2)
-        label = f"{d.distance_m:.1f} m {np.degrees(d.bearing_rad):+.1f} deg"
-        cv2.putText(frame, label, (x, max(12, y - 6)), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 0), 1)
-        console.print(
-            f"cone at {d.distance_m:.2f} m, bearing {np.degrees(d.bearing_rad):+.2f} deg, box {d.box}, "
-            f"edge angle {d.angle_deg:.1f} deg, height/width {d.ratio:.2f}{'' if d.whole else ' (body)'}"
-        )
-    out = output or image.with_name(f"{image.stem}-detect.png")
-    cv2.imwrite(str(out), frame)
-    console.print(f"{len(found)} cone(s); wrote {out}")
-
-
 def _vision_table(calibration: Path | None) -> Any:
     """The vision table, with a calibration file applied (FileError if it is not one)."""
     from services.vision import calibrate  # noqa: PLC0415
@@ -551,6 +515,48 @@ def _load_sets(folders: list[Path], category: str | None) -> list[Any]:
     from services.vision.labels import load  # noqa: PLC0415
 
     return [load(folder, category=category) for folder in folders]
+
+
+@vision_app.command("detect")
+def vision_detect(
+    image: Annotated[Path, typer.Argument(help="an image file (PNG, JPEG)")],
+    output: Annotated[
+        Path | None, typer.Option("-o", "--output", help="annotated copy (default IMAGE-detect.png)")
+    ] = None,
+    fx: Annotated[float, typer.Option(help="focal length, pixels (the simulated camera's by default)")] = 520.0,
+    calibration: Annotated[Path | None, typer.Option(help="calibration file (magellan vision calibrate)")] = None,
+) -> None:
+    """Run the cone detector on IMAGE and write an annotated copy."""
+    import cv2  # noqa: PLC0415
+    import numpy as np  # noqa: PLC0415
+
+    from schemas.files import FileError  # noqa: PLC0415
+    from services.vision.detector import Camera, Detector  # noqa: PLC0415
+
+    try:
+        table = _vision_table(calibration)
+    except FileError as error:
+        errors.print(str(error), markup=False, highlight=False)
+        raise typer.Exit(1) from None
+    frame = cv2.imread(str(image), cv2.IMREAD_COLOR)
+    if frame is None:
+        errors.print(f"[red]{image}: not a readable image[/red]")
+        raise typer.Exit(1)
+    rows, cols = frame.shape[:2]
+    camera = Camera(cols, rows, fx, fx, cols / 2, rows / 2)
+    found = Detector(table).detect(np.asarray(frame, np.uint8), camera)
+    for d in found:
+        x, y, w, h = d.box
+        cv2.rectangle(frame, (x, y), (x + w, y + h), (255, 255, 0), 2)
+        label = f"{d.distance_m:.1f} m {np.degrees(d.bearing_rad):+.1f} deg"
+        cv2.putText(frame, label, (x, max(12, y - 6)), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 0), 1)
+        console.print(
+            f"cone at {d.distance_m:.2f} m, bearing {np.degrees(d.bearing_rad):+.2f} deg, box {d.box}, "
+            f"edge angle {d.angle_deg:.1f} deg, height/width {d.ratio:.2f}{'' if d.whole else ' (body)'}"
+        )
+    out = output or image.with_name(f"{image.stem}-detect.png")
+    cv2.imwrite(str(out), frame)
+    console.print(f"{len(found)} cone(s); wrote {out}")
 
 
 @vision_app.command("render")
