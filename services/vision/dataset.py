@@ -47,7 +47,9 @@ SPLITS = {"tuning": TUNING_SEED, "held-out": HELD_OUT_SEED}
 
 
 def camera_of(renderer: Renderer) -> Camera:
-    return Camera(renderer.width, renderer.height, renderer.fx, renderer.fy, renderer.cx, renderer.cy)
+    return Camera(
+        renderer.width, renderer.height, renderer.fx, renderer.fy, renderer.cx, renderer.cy, renderer.mount_height_m
+    )
 
 
 class Frames:

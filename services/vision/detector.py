@@ -61,6 +61,13 @@ def color_similarity(L: float, a: float, b: float, s: Similarity) -> float:
     return channel_similarity(L, s.L) * channel_similarity(a, s.a) * channel_similarity(b, s.b)
 
 
+def _trapezoid(values: NDArray[np.float64], b: Bounds) -> NDArray[np.float64]:
+    """Algorithm 1's ChannelSimilarity on an array of (continuous) values."""
+    rise = (values - b.min) / (b.min_optimal - b.min)
+    fall = (b.max - values) / (b.max - b.max_optimal)
+    return np.clip(np.minimum(rise, fall), 0.0, 1.0)
+
+
 def lookup_tables(s: Similarity) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]]:
     """Algorithm 1 precomputed off-line for every 8-bit value of each channel."""
     return tuple(  # type: ignore[return-value]
@@ -82,6 +89,8 @@ class Camera:
     fy: float
     cx: float
     cy: float
+    mount_height_m: float | None = None
+    """Height of the camera above the ground (None: unknown, no ground check)."""
 
 
 @dataclass(frozen=True)
@@ -129,6 +138,23 @@ class Verdict:
     """Where its widest row is, from its top (0) to its bottom (1)."""
 
 
+@dataclass(frozen=True)
+class Frame:
+    """What judging a segment needs to know of the image it came from."""
+
+    camera: Camera
+    image: NDArray[np.uint8]
+    """The searched part of the frame, unprocessed (scaled like ``lab``)."""
+    lab: NDArray[np.uint8]
+    scale: float
+    ox: int
+    oy: int
+    left_edge: bool
+    """The searched part reaches the frame's left edge (likewise right, bottom)."""
+    right_edge: bool
+    bottom_edge: bool
+
+
 @dataclass
 class Segment:
     """A grown region: its pixel coordinates in the processed image."""
@@ -143,8 +169,10 @@ class Segment:
 
 
 KERNEL3 = np.ones((3, 3), np.uint8)
-SMALL_PX = 12
+SMALL_PX = 18
 """Shorter segments are judged by their height to width (and a whole cone's tip and base) alone."""
+BOX_RATIOS = (0.25, 3.5)
+"""Height over width of any upright cone's or body's box, with room for pixelation."""
 SMALL_TIP = 0.75
 """A short whole cone's top row is at most this wide, of its widest."""
 
@@ -163,6 +191,12 @@ class Detector:
         self.luts = lookup_tables(table.similarity)
         floor = max(1.0, table.segmentation.dark_floor)
         self.chroma_gain = (CHROMA_L_REF / np.maximum(np.arange(256, dtype=np.float32), floor)).astype(np.float32)
+        # Algorithm 1's terms of (L, a) and (L, b) for every 8-bit pair, a and b scaled per lightness
+        grid_l, grid_v = np.meshgrid(np.arange(256, dtype=np.float64), np.arange(256, dtype=np.float64), indexing="ij")
+        scaled = 128.0 + (grid_v - 128.0) * CHROMA_L_REF / np.maximum(grid_l, floor)
+        similarity = table.similarity
+        self.table_la = (self.luts[0][:, None] * _trapezoid(scaled, similarity.a)).astype(np.float32).ravel()
+        self.table_b = _trapezoid(scaled, similarity.b).astype(np.float32).ravel()
         self.coefficients = {True: table.distance_coefficients, False: table.body_distance_coefficients}
 
     def preprocess(self, bgr: Image) -> Image:
@@ -196,19 +230,13 @@ class Detector:
     def similarity(self, lab: Image) -> NDArray[np.float32]:
         """Step 3 on a Lab image: Algorithm 1 on its chroma per lightness.
 
-        L goes through Algorithm 1's lookup table; a' and b' are continuous,
-        so their terms are evaluated as the trapezoid they are:
-        ``clip(min((v - min) / (min_optimal - min), (max - v) / (max - max_optimal)), 0, 1)``.
+        Every input is an 8-bit (L, a) or (L, b) pair, so the terms are
+        precomputed off-line, exactly, in two 256 x 256 tables (L's term folded
+        into a's): two lookups and a product per pixel.
         """
-        _L, a2, b2 = self.chroma(lab)
-        similarity = cv2.LUT(lab[..., 0], self.luts[0])
-        for value, bounds in ((a2, self.table.similarity.a), (b2, self.table.similarity.b)):
-            rise = 1.0 / (bounds.min_optimal - bounds.min)
-            fall = 1.0 / (bounds.max - bounds.max_optimal)
-            up = cv2.addWeighted(value, rise, value, 0.0, -bounds.min * rise)
-            down = cv2.addWeighted(value, -fall, value, 0.0, bounds.max * fall)
-            similarity = cv2.multiply(similarity, cv2.max(cv2.min(cv2.min(up, down), 1.0), 0.0))
-        return np.asarray(similarity, np.float32)
+        rows = lab[..., 0].astype(np.intp) << 8
+        la = np.take(self.table_la, rows | lab[..., 1])
+        return np.asarray(cv2.multiply(la, np.take(self.table_b, rows | lab[..., 2])), np.float32)
 
     def segments(self, lab: Image, similarity: NDArray[np.float32]) -> list[Segment]:
         """Steps 4 and 5: seeds, then region growing from one seed of each seed group."""
@@ -422,35 +450,32 @@ class Detector:
             whole = taper <= sh.max_top_taper
             if not whole and not sh.max_top_taper < taper <= sh.max_body_taper:
                 return Verdict(False, False, angle, ratio, top_width, widest)
-        expected = whole_ratio if whole else sh.band_bottom_m / sh.base_width_m
-        ratio_ok = sh.min_ratio * expected <= ratio <= sh.max_ratio * expected
+        if whole:
+            ratio_ok = sh.min_ratio * whole_ratio <= ratio <= sh.max_ratio * whole_ratio
+        else:  # the body's height depends on the band layout: from a pair's 0.13 m over a plate to 0.22 m
+            ratio_ok = sh.min_body_ratio <= ratio <= sh.max_ratio * sh.band_bottom_m / sh.base_width_m
         angle_ok = height < 24 or sh.min_angle_deg <= angle <= sh.max_angle_deg
         return Verdict(ratio_ok and angle_ok and straight, whole, angle, ratio, top_width, widest)
 
-    def band_above(self, lab: Image, raw: Image, segment: Segment) -> bool:
-        """A white band right above a body and the cone's top above it.
-
-        The band: the rows above the body's top, at its middle, brighter than
-        it. The top: orange pixels (similarity above t_g) in the rows above
-        the band, looked for in the raw image ``raw`` (the preprocessing
-        erases a far cone's top, a few pixels wide).
+    def band_above(self, lab: Image, segment: Segment) -> bool:
+        """A white band right above a body: the rows above its top, at its middle, lighter than the body
+        and lighter than the same rows beside the cone (a band is as wide as the cone; a brick's mortar, a
+        bright ground behind a pile of leaves are wider).
         """
         x0, y0, w, h = segment.box()
         rows = max(1, round(0.3 * h))
         if y0 - rows < 0:
             return False
-        strip = lab[y0 - rows : y0, x0 + w // 4 : x0 + w - w // 4, 0]
+        contrast = self.table.segmentation.band_contrast
+        band_rows = lab[y0 - rows : y0, :, 0]
+        strip = band_rows[:, x0 + w // 4 : x0 + w - w // 4]
+        beside = np.concatenate(
+            (band_rows[:, max(0, x0 - 4) : max(0, x0 - 1)], band_rows[:, x0 + w + 1 : x0 + w + 4]), axis=1
+        )
         body = float(lab[segment.ys, segment.xs, 0].mean())
-        if not strip.size or float(strip.mean()) < body + self.table.segmentation.band_contrast:
+        if not strip.size or float(strip.mean()) < body + contrast:
             return False
-        # the band is 0.5-1 of the body's height (a 4 in or a 6 in band, or a pair), the top 0.6-0.9 of it
-        first, last = y0 - round(2.2 * h) - 2, y0 - round(0.4 * h)
-        centre, half = x0 + w // 2, max(1, w // 4)
-        window = raw[max(0, first) : max(0, last), max(0, centre - half) : centre + half + 1]
-        if window.size == 0:
-            return False
-        lab_window = np.asarray(cv2.cvtColor(np.ascontiguousarray(window), cv2.COLOR_BGR2LAB), np.uint8)
-        return int((self.similarity(lab_window) > self.table.segmentation.t_g).sum()) >= 2
+        return not beside.size or float(strip.mean()) >= float(beside.mean()) + contrast
 
     def unveil(self, processed: Image, frame: Image) -> Image:
         """(Ours) take off a veil of glare or haze: each channel's black level (a low percentile of the frame)."""
@@ -482,6 +507,57 @@ class Detector:
         c0, c1, c2 = self.coefficients[whole]
         return prior, c0 + c1 * prior + c2 * prior * prior
 
+    def judge(self, segment: Segment, frame: Frame) -> Detection | None:
+        """Steps 7 and 8 on a segment: the cone it is, or None."""
+        rows, cols = frame.lab.shape[:2]
+        scale, camera = frame.scale, frame.camera
+        bx, by, bw, bh = segment.box()
+        side = (frame.left_edge and bx <= 1) or (frame.right_edge and bx + bw >= cols - 1)
+        cut = "side" if side else "bottom" if frame.bottom_edge and by + bh >= rows - 1 else ""
+        if not cut and not BOX_RATIOS[0] * bw <= bh <= BOX_RATIOS[1] * bw:
+            return None  # no cone, whole or body, leaning 15 degrees or not, has a box this flat or this tall
+        verdict = self.shape(segment, cut=cut)
+        if not verdict.accepted:
+            return None
+        whole = verdict.whole
+        box = (
+            frame.ox + int(bx / scale),
+            frame.oy + int(by / scale),
+            max(1, round(bw / scale)),
+            max(1, round(bh / scale)),
+        )
+        measure = "height" if whole else "width"
+        if cut == "bottom" and whole:  # its base is out of the frame: the width of its tip tells the scale
+            measure = "tip"
+            top_width = max(1.0, verdict.top_width_px / scale)
+            prior = forward = camera.fx * self.table.shape.top_width_m / top_width
+        elif whole:
+            prior, forward = self.distance(box[3], camera, whole)
+        else:  # the body's height depends on the band layout, its base width does not
+            prior, forward = self.distance(box[2], camera, whole)
+            full = round(box[2] * self.table.shape.height_m / self.table.shape.base_width_m)
+            box = (box[0], box[1] + box[3] - full, box[2], full)  # the whole cone it is the body of
+        if not 0.0 < forward <= self.table.tracking.max_distance_m:
+            return None
+        if camera.mount_height_m is not None:
+            # (ours) a cone stands on the ground: its base is where the ground is at the distance its size says
+            # (its tip, when its base is out of the frame)
+            slack = camera.fy * math.tan(math.radians(self.table.shape.ground_pitch_deg)) + 0.15 * box[3]
+            if measure == "tip":
+                row = box[1]
+                expected_row = camera.cy - camera.fy * (self.table.shape.height_m - camera.mount_height_m) / forward
+            else:
+                row = box[1] + box[3]
+                expected_row = camera.cy + camera.fy * camera.mount_height_m / forward
+            if abs(row - expected_row) > slack:
+                return None
+        if not whole and (forward < self.table.shape.body_min_distance_m or not self.band_above(frame.lab, segment)):
+            return None  # near, a cone's top is big enough to be found; and a body has a band on it
+        bearing = math.atan((camera.cx - (box[0] + box[2] / 2.0)) / camera.fx)
+        return Detection(
+            box, len(segment.ys), verdict.angle_deg, verdict.ratio, prior, forward, bearing, whole, measure
+        )
+
     def detect(self, bgr: Image, camera: Camera, roi: tuple[int, int, int, int] | None = None) -> list[Detection]:
         """Cones in ``bgr`` (or in its ``roi`` = x, y, w, h), nearest first."""
         ox = oy = 0
@@ -503,42 +579,13 @@ class Detector:
         rows, cols = lab.shape[:2]
         left_edge, right_edge = ox == 0, ox + round(cols / scale) >= camera.width - 1
         bottom_edge = oy + round(rows / scale) >= camera.height - 1
+        similarity = self.similarity(lab)
+        frame = Frame(camera, image, lab, scale, ox, oy, left_edge, right_edge, bottom_edge)
         found = []
-        for alternatives in self.group(self.segments(lab, self.similarity(lab)), lab):
-            for segment in alternatives:
-                bx, by, bw, bh = segment.box()
-                side = (left_edge and bx <= 1) or (right_edge and bx + bw >= cols - 1)
-                cut = "side" if side else "bottom" if bottom_edge and by + bh >= rows - 1 else ""
-                verdict = self.shape(segment, cut=cut)
-                if not verdict.accepted:
-                    continue
-                whole = verdict.whole
-                box = (ox + int(bx / scale), oy + int(by / scale), max(1, round(bw / scale)), max(1, round(bh / scale)))
-                measure = "height" if whole else "width"
-                if cut == "bottom" and whole:  # its base is out of the frame: the width of its tip tells the scale
-                    measure = "tip"
-                    top_width = max(1.0, verdict.top_width_px / scale)
-                    prior = forward = camera.fx * self.table.shape.top_width_m / top_width
-                elif whole:
-                    prior, forward = self.distance(box[3], camera, whole)
-                else:  # the body's height depends on the band layout, its base width does not
-                    prior, forward = self.distance(box[2], camera, whole)
-                    full = round(box[2] * self.table.shape.height_m / self.table.shape.base_width_m)
-                    box = (box[0], box[1] + box[3] - full, box[2], full)  # the whole cone it is the body of
-                if not 0.0 < forward <= self.table.tracking.max_distance_m:
-                    continue
-                if not whole and (
-                    forward < self.table.shape.body_min_distance_m or not self.band_above(lab, image, segment)
-                ):
-                    continue  # near, a cone's top is big enough to be found; and a body has a band on it
-                centre = box[0] + box[2] / 2.0
-                bearing = math.atan((camera.cx - centre) / camera.fx)
-                found.append(
-                    Detection(
-                        box, len(segment.ys), verdict.angle_deg, verdict.ratio, prior, forward, bearing, whole, measure
-                    )
-                )
-                break
+        for alternatives in self.group(self.segments(lab, similarity), lab):
+            detection = next((d for d in (self.judge(s, frame) for s in alternatives) if d is not None), None)
+            if detection is not None:
+                found.append(detection)
         return sorted(found, key=lambda d: d.forward_m)
 
 

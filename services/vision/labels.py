@@ -18,8 +18,9 @@ What Magellan reads from it:
 - ``images[]``: ``condition`` (or ``attributes.condition``; else the image's
   sub-folder, e.g. ``images/dusk/0001.jpg`` is ``dusk``; else ``all``),
   optional ``sequence`` and ``frame`` (an ordered clip, for the tracker), and
-  the intrinsics ``fx_px``, ``fy_px``, ``cx_px``, ``cy_px`` (or once for all in a
-  top-level ``camera`` object; else the caller's).
+  the intrinsics ``fx_px``, ``fy_px``, ``cx_px``, ``cy_px`` and the camera's
+  ``mount_height_m`` above the ground (or once for all in a top-level ``camera``
+  object; else the caller's).
 
 A bad file is refused with ``FileError`` (file, line, reason).
 """
@@ -152,7 +153,9 @@ def _camera(entry: dict[str, Any], path: Path, line: int | None) -> Camera | Non
     width, height = int(entry.get("width", 0)), int(entry.get("height", 0))
     cx = _number(entry.get("cx_px", width / 2), path, line, "cx_px")
     cy = _number(entry.get("cy_px", height / 2), path, line, "cy_px")
-    return Camera(width, height, fx, fy, cx, cy)
+    mount = entry.get("mount_height_m")
+    mount_m = None if mount is None else _number(mount, path, line, "mount_height_m", positive=True)
+    return Camera(width, height, fx, fy, cx, cy, mount_m)
 
 
 def _attribute(entry: dict[str, Any], name: str) -> Any:
@@ -212,7 +215,10 @@ def load(folder: Path, *, category: str | None = None) -> LabelledSet:
             condition = parts[-2] if len(parts) >= 2 and parts[-2] != "images" else "all"
         camera = _camera(entry, path, line) or default_camera
         if camera is not None and (camera.width, camera.height) != (width, height):
-            camera = Camera(width, height, camera.fx, camera.fy, camera.cx or width / 2, camera.cy or height / 2)
+            camera = Camera(
+                width, height, camera.fx, camera.fy, camera.cx or width / 2, camera.cy or height / 2,
+                camera.mount_height_m,
+            )  # fmt: skip
         sequence = _attribute(entry, "sequence")
         images[entry["id"]] = LabelledImage(
             file, width, height, [], str(condition), camera,
@@ -278,6 +284,8 @@ def write(folder: Path, images: Iterable[tuple[str, NDArray[np.uint8], str, list
     }
     if camera is not None:
         out["camera"] = {"fx_px": camera.fx, "fy_px": camera.fy, "cx_px": camera.cx, "cy_px": camera.cy}
+        if camera.mount_height_m is not None:
+            out["camera"]["mount_height_m"] = camera.mount_height_m
     for image_id, (name, pixels, condition, cones) in enumerate(images, start=1):
         cv2.imwrite(str(folder / "images" / name), pixels)
         rows, cols = pixels.shape[:2]

@@ -141,7 +141,10 @@ class Vision:
             self.node.counters.add("frames_undecodable")
             return
         image = np.asarray(decoded, np.uint8)
-        camera = Camera(header.width_px, header.height_px, header.fx_px, header.fy_px, header.cx_px, header.cy_px)
+        camera = Camera(
+            header.width_px, header.height_px, header.fx_px, header.fy_px, header.cx_px, header.cy_px,
+            header.mount_height_m,
+        )  # fmt: skip
         now = header.header.stamp_ns / 1e9
         with self.lock:
             v, w = self.odometry

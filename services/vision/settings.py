@@ -32,9 +32,9 @@ class Similarity(Section):
     distractors); a team fits its own from labelled photos of its cones.
     """
 
-    L: Bounds = Field(default_factory=lambda: Bounds(min=1, min_optimal=10, max_optimal=177, max=262))
-    a: Bounds = Field(default_factory=lambda: Bounds(min=160, min_optimal=161, max_optimal=279, max=323))
-    b: Bounds = Field(default_factory=lambda: Bounds(min=174, min_optimal=175, max_optimal=218, max=225))
+    L: Bounds = Field(default_factory=lambda: Bounds(min=1, min_optimal=10, max_optimal=177, max=270))
+    a: Bounds = Field(default_factory=lambda: Bounds(min=159.9, min_optimal=160.9, max_optimal=279.4, max=323.3))
+    b: Bounds = Field(default_factory=lambda: Bounds(min=175.1, min_optimal=175.4, max_optimal=209.8, max=225.4))
 
 
 class Segmentation(Section):
@@ -54,7 +54,7 @@ class Segmentation(Section):
         default=24.0, ge=1.0, le=255.0, description="L (0-255) below which chroma is no longer scaled up."
     )
     band_contrast: float = Field(
-        default=10.0, ge=0.0, description="A white band is this much lighter (L, 0-255) than the orange it divides."
+        default=12.0, ge=0.0, description="A white band is this much lighter (L, 0-255) than the orange it divides."
     )
     stack_gap_fraction: float = Field(
         default=1.2, ge=0.0, description="A cone's top is at most this far above its body, of the body's width."
@@ -70,15 +70,24 @@ class Shape(Section):
     height_m: float = Field(default=0.457, gt=0.0, description="Cone height, m (18 in).")
     base_width_m: float = Field(default=0.28, gt=0.0, description="Cone width at the base, m.")
     band_bottom_m: float = Field(default=0.22, gt=0.0, description="Height of the reflective band's lower edge, m.")
-    body_min_distance_m: float = Field(default=9.0, ge=0.0, description="A body without its top, at least this far.")
+    body_min_distance_m: float = Field(default=4.0, ge=0.0, description="A body without its top, at least this far.")
     min_angle_deg: float = Field(default=8.0, ge=0.0, description="Angle between the edge lines, at least.")
     max_angle_deg: float = Field(default=55.0, gt=0.0, description="... and at most.")
     min_ratio: float = Field(default=0.65, gt=0.0, description="Height over base width, of the expected, at least.")
     max_ratio: float = Field(default=1.45, gt=0.0, description="... and at most.")
+    min_body_ratio: float = Field(
+        default=0.38, gt=0.0, description="A body's height over its base width, at least (a pair's body is short)."
+    )
     top_width_m: float = Field(default=0.05, gt=0.0, description="Cone width at its tip, m.")
     max_tilt_deg: float = Field(default=15.0, ge=0.0, le=90.0, description="A cone leans this much at most, deg.")
     min_fill: float = Field(
         default=0.8, ge=0.0, le=1.0, description="Share of a cone's rows, end to end, that is orange, at least."
+    )
+    ground_pitch_deg: float = Field(
+        default=3.0,
+        ge=0.0,
+        le=45.0,
+        description="A cone's base is within this pitch of the ground row its distance gives (camera height known).",
     )
     min_widest: float = Field(
         default=0.6, ge=0.0, le=1.0, description="A cone's widest row is at least this far down it, of its height."
@@ -115,11 +124,11 @@ class VisionTable(Section):
     tracking: Tracking = Field(default_factory=Tracking)
     calibration: Path | None = Field(default=None, description="Distance correction file (magellan vision calibrate).")
     distance_coefficients: tuple[float, float, float] = Field(
-        default=(0.1020, 0.8662, -0.0004),
+        default=(0.0825, 0.8784, -0.0016),
         description="d = c0 + c1 d_prior + c2 d_prior^2 (Eq. 26 corrected), whole cones; fitted on the tuning split.",
     )
     body_distance_coefficients: tuple[float, float, float] = Field(
-        default=(-0.1404, 0.9295, -0.0104),
+        default=(-0.2878, 1.0426, -0.0178),
         description="The same from a body's width, when only the body was segmented.",
     )
     wheel_radius_m: float = Field(default=0.10, gt=0.0, le=1.0, description="For the odometry of Eq. 27.")
