@@ -1,8 +1,8 @@
 """How a camera frame looks: light, sky, ground, cone markings, props, camera effects; one per frame if wanted.
 
 A ``Look`` is everything about a frame's appearance that is not the world's
-geometry. ``Look.plain(lighting)`` is the simulator's steady camera (the
-round-one appearance: flat ground, one 4 in band). ``random_look`` draws
+geometry. ``Look.plain(lighting)`` is the simulator's steady camera (flat
+ground, one 4 in band, a black base plate). ``random_look`` draws
 one at random, for the harder labelled sets that vision is tuned and judged
 on: seven kinds of light (day, overcast, dusk, night with the headlight,
 backlit with the sun behind the cone, canopy shade, a low sun), exposure
@@ -86,14 +86,15 @@ class Look:
     """Horizontal motion blur, pixels, on top of what the yaw rate makes."""
     jpeg_quality: int = 80
     bands: tuple[tuple[float, float], ...] = BAND_LAYOUTS["band4"]
-    base_plate: bool = False
+    base_plate: bool = True
+    """The black square base most 18 in cones stand on."""
     props: tuple[Prop, ...] = field(default_factory=tuple)
     seed: int = 0
     """Seed of the textures."""
 
     @staticmethod
     def plain(lighting: str) -> Look:
-        """The simulator's steady camera in day, dusk or night (the round-one appearance)."""
+        """The simulator's steady camera in day, dusk or night (round one's, with a base plate under the cone)."""
         if lighting == "day":
             return Look()
         if lighting == "dusk":

@@ -371,9 +371,11 @@ class Detector:
     def shape(self, segment: Segment, *, cut: str = "") -> Verdict:
         """Step 7: is the segment a cone, whole or its body below the band?
 
-        The segment is turned onto its principal axis nearest the vertical and
-        measured row by row; it may lean by ``max_tilt_deg`` at most (a cone
-        stands upright and a rover's camera hardly rolls), and its rows must
+        The segment's principal axis nearest the vertical may lean by
+        ``max_tilt_deg`` at most (a cone stands upright and a rover's camera
+        hardly rolls; the paper turns the segment onto that axis, we measure it
+        along the image's rows: the axis of a cone found in parts, one lit
+        half and a top, is skewed more than a real lean), and its rows must
         be ``min_fill`` orange from their left to their right end (a pile of
         leaves is not). A cone's width falls in a straight line from its
         base to its tip, at a slope its shape gives (each row's width less
@@ -395,7 +397,6 @@ class Detector:
         sh = self.table.shape
         ys, xs = segment.ys.astype(np.float64), segment.xs.astype(np.float64)
         cy, cx = ys.mean(), xs.mean()
-        tilt = 0.0
         small = int(segment.ys.max() - segment.ys.min()) + 1 < SMALL_PX
         if not cut and not small:  # a few rows have no axis to speak of
             cov = np.cov(np.vstack((xs - cx, ys - cy)))
@@ -407,10 +408,9 @@ class Detector:
                 tilt -= math.copysign(math.pi, tilt)
             if abs(tilt) > math.radians(sh.max_tilt_deg):  # a cone stands upright; the camera hardly rolls
                 return Verdict(False, False, 0.0, 0.0, 0.0)
-        c, s = math.cos(tilt), math.sin(tilt)
-        # turn so that the major axis is vertical
-        u = c * (xs - cx) - s * (ys - cy)
-        v = s * (xs - cx) + c * (ys - cy)
+        # measured along the image's rows: turning a cone found in parts (one lit half, a top without its
+        # other half) onto its principal axis skews it more than a lean of a few degrees does
+        u, v = xs - cx, ys - cy
         rows = np.round(v).astype(np.int64)
         order = np.argsort(rows)
         rows, u = rows[order], u[order]
@@ -440,7 +440,7 @@ class Detector:
         straight = small or widest >= sh.min_widest  # a hydrant's nozzles, a barrel's middle: not a cone
         if cut:
             whole = taper <= sh.max_top_taper
-            tall = cut == "bottom" or ratio >= sh.min_ratio * whole_ratio
+            tall = cut == "bottom" or ratio >= (sh.min_ratio * whole_ratio if whole else sh.min_body_ratio)
             return Verdict(taper <= sh.max_body_taper and straight and tall, whole, angle, ratio, top_width, widest)
         if small:
             whole = ratio >= 0.5 * (whole_ratio + sh.band_bottom_m / sh.base_width_m)
@@ -458,24 +458,30 @@ class Detector:
         return Verdict(ratio_ok and angle_ok and straight, whole, angle, ratio, top_width, widest)
 
     def band_above(self, lab: Image, segment: Segment) -> bool:
-        """A white band right above a body: the rows above its top, at its middle, lighter than the body
-        and lighter than the same rows beside the cone (a band is as wide as the cone; a brick's mortar, a
-        bright ground behind a pile of leaves are wider).
+        """A white band right above a body.
+
+        Looked for in the rows up to 1.2 body heights above it (the segment
+        may start a row or two under the band: its blended edge is not grown),
+        at its middle half: the lightest row must be lighter than the body by
+        ``band_contrast``, and differ by as much from the same row beside the
+        cone (a band is as wide as the cone; a brick's mortar and the bright
+        ground behind a pile of leaves run on beside it).
         """
         x0, y0, w, h = segment.box()
-        rows = max(1, round(0.3 * h))
-        if y0 - rows < 0:
+        first = y0 - max(3, round(1.2 * h))
+        if first < 0:
             return False
         contrast = self.table.segmentation.band_contrast
-        band_rows = lab[y0 - rows : y0, :, 0]
-        strip = band_rows[:, x0 + w // 4 : x0 + w - w // 4]
-        beside = np.concatenate(
-            (band_rows[:, max(0, x0 - 4) : max(0, x0 - 1)], band_rows[:, x0 + w + 1 : x0 + w + 4]), axis=1
-        )
+        rows = lab[first:y0, :, 0].astype(np.float32)
+        middle = rows[:, x0 + w // 4 : x0 + w - w // 4].mean(axis=1)
+        beside_cols = np.r_[max(0, x0 - 4) : max(0, x0 - 1), x0 + w + 1 : min(lab.shape[1], x0 + w + 4)]
+        brightest = int(np.argmax(middle))
         body = float(lab[segment.ys, segment.xs, 0].mean())
-        if not strip.size or float(strip.mean()) < body + contrast:
+        if float(middle[brightest]) < body + contrast:
             return False
-        return not beside.size or float(strip.mean()) >= float(beside.mean()) + contrast
+        if not len(beside_cols):
+            return True
+        return abs(float(middle[brightest]) - float(rows[brightest, beside_cols].mean())) >= contrast
 
     def unveil(self, processed: Image, frame: Image) -> Image:
         """(Ours) take off a veil of glare or haze: each channel's black level (a low percentile of the frame)."""

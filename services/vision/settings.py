@@ -41,7 +41,7 @@ class Segmentation(Section):
     """Seeds and region growing (the paper's t_h, t_e, t_g)."""
 
     t_h: float = Field(default=0.8, gt=0.0, le=1.0, description="Seed similarity.")
-    t_e: float = Field(default=0.025, gt=0.0, le=1.0, description="Neighbour colour distance, per channel, of 1.")
+    t_e: float = Field(default=0.05, gt=0.0, le=1.0, description="Neighbour colour distance, per channel, of 1.")
     t_g: float = Field(default=0.5, gt=0.0, le=1.0, description="Similarity a grown pixel needs.")
     min_pixels: int = Field(default=20, ge=4, description="Smaller segments are noise.")
     max_seeds: int = Field(default=64, ge=1, description="Seed regions grown per frame at most.")
@@ -54,10 +54,10 @@ class Segmentation(Section):
         default=24.0, ge=1.0, le=255.0, description="L (0-255) below which chroma is no longer scaled up."
     )
     band_contrast: float = Field(
-        default=12.0, ge=0.0, description="A white band is this much lighter (L, 0-255) than the orange it divides."
+        default=24.0, ge=0.0, description="A white band is this much lighter (L, 0-255) than the orange it divides."
     )
     stack_gap_fraction: float = Field(
-        default=1.2, ge=0.0, description="A cone's top is at most this far above its body, of the body's width."
+        default=1.6, ge=0.0, description="A cone's top is at most this far above its body, of the body's width."
     )
     side_gap_fraction: float = Field(
         default=0.3, ge=0.0, description="Two sides of one cone are at most this far apart, of its height."
@@ -124,11 +124,11 @@ class VisionTable(Section):
     tracking: Tracking = Field(default_factory=Tracking)
     calibration: Path | None = Field(default=None, description="Distance correction file (magellan vision calibrate).")
     distance_coefficients: tuple[float, float, float] = Field(
-        default=(0.0825, 0.8784, -0.0016),
+        default=(0.0964, 0.8690, 0.0021),
         description="d = c0 + c1 d_prior + c2 d_prior^2 (Eq. 26 corrected), whole cones; fitted on the tuning split.",
     )
     body_distance_coefficients: tuple[float, float, float] = Field(
-        default=(-0.2878, 1.0426, -0.0178),
+        default=(-0.7233, 1.2737, -0.0287),
         description="The same from a body's width, when only the body was segmented.",
     )
     wheel_radius_m: float = Field(default=0.10, gt=0.0, le=1.0, description="For the odometry of Eq. 27.")

@@ -53,8 +53,19 @@ def round_one_table() -> VisionTable:
             a=Bounds(min=140, min_optimal=150, max_optimal=200, max=220),
             b=Bounds(min=140, min_optimal=150, max_optimal=212, max=230),
         ),
-        segmentation=Segmentation(),
-        shape=Shape(min_ratio=0.6, max_ratio=1.9, body_min_distance_m=7.0),
+        segmentation=Segmentation(
+            t_h=0.8, t_e=0.025, t_g=0.5, min_pixels=20, max_seeds=64, min_seed_pixels=3, horizon_margin_px=40
+        ),
+        shape=Shape(
+            height_m=0.457,
+            base_width_m=0.28,
+            band_bottom_m=0.22,
+            body_min_distance_m=7.0,
+            min_angle_deg=8.0,
+            max_angle_deg=55.0,
+            min_ratio=0.6,
+            max_ratio=1.9,
+        ),
         distance_coefficients=(0.0519, 0.9426, -0.00181),
         body_distance_coefficients=(-2.5747, 1.4692, -0.0314),
     )

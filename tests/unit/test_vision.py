@@ -92,7 +92,7 @@ def test_seeds_grow_into_regions_bounded_by_colour_and_similarity() -> None:
     assert box == (110, 60, 31, 41)
     # a region does not grow across a colour edge larger than t_e, even between two similar colours
     two_tone = np.full((40, 80, 3), (16, 96, 255), np.uint8)
-    two_tone[:, 40:] = (40, 110, 250)
+    two_tone[:, 40:] = (10, 60, 200)  # the same orange in shade: as cone-coloured, 39 levels darker
     lab2 = np.asarray(cv2.cvtColor(two_tone, cv2.COLOR_BGR2LAB), np.uint8)
     assert len(detector.segments(lab2.copy(), detector.similarity(lab2))) == 2
 
