@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import cv2
@@ -10,11 +11,16 @@ import numpy as np
 import pytest
 
 from schemas.files import FileError
+from services.common.geomap import load_course
+from services.simulator.camera import Camera as Renderer
 from services.simulator.looks import BAND_LAYOUTS, LIGHTINGS, Look, random_look
-from services.vision.dataset import Frames, generate
-from services.vision.detector import Detection
-from services.vision.evaluate import Figures, Mistake, Report, contact_sheet, iou, score
-from services.vision.labels import LabelledCone, LabelledImage, find_labels, load, write
+from services.simulator.settings import COURSES, RobotParams
+from services.simulator.world import World
+from services.vision.dataset import Frames, camera_of, generate
+from services.vision.detector import Detection, Detector
+from services.vision.evaluate import Figures, Mistake, Report, contact_sheet, evaluate, iou, score
+from services.vision.labels import LabelledCone, LabelledImage, LabelledSet, find_labels, load, write
+from services.vision.settings import VisionTable
 
 
 def coco(folder: Path, annotations: list[dict], *, images: list[dict] | None = None) -> Path:
@@ -172,3 +178,25 @@ def test_random_looks_cover_the_conditions_and_the_plain_look_is_the_simulators(
     assert Look.plain("day") == Look() and Look.plain("night").headlight
     with pytest.raises(ValueError, match="day, dusk or night"):
         Look.plain("noon")
+
+
+def test_eval_runs_the_tracker_over_a_sequence_searching_its_region_of_interest() -> None:
+    course, geomap = load_course(COURSES / "open_field.toml")
+    robot = RobotParams()
+    renderer = Renderer(World(course, geomap, robot), width_px=640, height_px=480, fx_px=robot.camera_fx_px,
+                        mount_height_m=robot.camera_height_m, lighting="day", noise_sigma=3.0, jpeg_quality=80,
+                        rng=np.random.default_rng(4))  # fmt: skip
+    camera = camera_of(renderer)
+    yaw = math.atan2(25.0 - 18.0, 15.0 - 9.0)  # toward the open field's first cone
+    images = []
+    for k in range(20):  # approaching at 1 m/s, 10 frames a second
+        pose = (9.0 + 0.1 * k * math.cos(yaw), 18.0 + 0.1 * k * math.sin(yaw), yaw)
+        frame, labels = renderer.render_labelled(pose)
+        cones = [LabelledCone(tuple(float(v) for v in c.box), math.hypot(c.forward_m, c.left_m), c.visible)
+                 for c in labels]  # fmt: skip
+        images.append(LabelledImage(Path(f"{k}.png"), 640, 480, cones, "day", camera, "approach", k, frame))
+    report = evaluate(LabelledSet(Path("clip"), images[::-1]), Detector(VisionTable()),
+                      default_camera=lambda image: camera, track=True)  # fmt: skip
+    figures = report.by_condition["all"]
+    assert figures.cones == 20 and figures.recall >= 0.9, report.table()
+    assert 1 <= len(figures.times_ms) < 5, "after the first frames the tracker's region of interest is searched"
