@@ -136,6 +136,8 @@ class Verdict:
     """Its width at its top row, from its widths and a cone's slope."""
     widest: float = 1.0
     """Where its widest row is, from its top (0) to its bottom (1)."""
+    missing: str = ""
+    """Half a cone: the side ("left", "right") whose half is not in the segment."""
 
 
 @dataclass(frozen=True)
@@ -173,6 +175,10 @@ SMALL_PX = 18
 """Shorter segments are judged by their height to width (and a whole cone's tip and base) alone."""
 BOX_RATIOS = (0.25, 3.5)
 """Height over width of any upright cone's or body's box, with room for pixelation."""
+HALF_AXIS_SLOPE = 0.08
+"""Half a cone's inner edge is its axis: this near upright (pixels across per row)."""
+HALF_SIDE_SLOPE = (0.12, 0.4)
+"""... and its outer edge a side: a cone's sides spread 0.25 pixels per row each."""
 SMALL_TIP = 0.75
 """A short whole cone's top row is at most this wide, of its widest."""
 
@@ -450,6 +456,13 @@ class Detector:
             whole = taper <= sh.max_top_taper
             if not whole and not sh.max_top_taper < taper <= sh.max_body_taper:
                 return Verdict(False, False, angle, ratio, top_width, widest)
+        if whole and not small and ratio > sh.max_ratio * whole_ratio:
+            # (ours) half a cone: its lit half, the dark half not cone-coloured: one edge its axis (upright),
+            # the other its side, twice as tall as it is wide
+            for axis, side, missing in ((m_right, m_left, "right"), (m_left, -m_right, "left")):
+                half_ok = abs(axis) <= HALF_AXIS_SLOPE and HALF_SIDE_SLOPE[0] <= -side <= HALF_SIDE_SLOPE[1]
+                if half_ok and sh.min_ratio * 2 * whole_ratio <= ratio <= sh.max_ratio * 2 * whole_ratio and straight:
+                    return Verdict(True, True, angle, ratio, top_width, widest, missing)
         if whole:
             ratio_ok = sh.min_ratio * whole_ratio <= ratio <= sh.max_ratio * whole_ratio
         else:  # the body's height depends on the band layout: from a pair's 0.13 m over a plate to 0.22 m
@@ -532,6 +545,8 @@ class Detector:
             max(1, round(bw / scale)),
             max(1, round(bh / scale)),
         )
+        if verdict.missing:  # the whole cone: its other half beside the axis
+            box = (box[0] - (box[2] if verdict.missing == "left" else 0), box[1], 2 * box[2], box[3])
         measure = "height" if whole else "width"
         if cut == "bottom" and whole:  # its base is out of the frame: the width of its tip tells the scale
             measure = "tip"

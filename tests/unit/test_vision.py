@@ -18,6 +18,7 @@ from services.vision.detector import (
     Camera,
     Detection,
     Detector,
+    Frame,
     channel_similarity,
     color_similarity,
     lookup_tables,
@@ -139,6 +140,19 @@ def test_a_cone_cut_by_its_bands_is_one_whole_cone(bands: tuple[tuple[float, flo
     assert verdict.accepted and verdict.whole, verdict
     assert box[3] >= 100, "the box covers the whole cone, so Eq. 26 sees its true height"
     assert 15 < verdict.angle_deg < 40 and 1.3 < verdict.ratio < 2.2
+
+
+def test_the_lit_half_of_a_side_lit_cone_is_the_whole_cone() -> None:
+    image = scene(*cone(100, 140, 110, ()))
+    image[:, 100:] = (60, 110, 70)  # its right half in the dark, as grey-green as the grass
+    ((_box, verdict),) = verdicts(image)
+    assert verdict.accepted and verdict.whole and verdict.missing == "right", verdict
+    frame = Frame(CAMERA, image, Detector(TABLE).lab(image, image), 1.0, 0, 0, False, False, False)
+    lab = frame.lab
+    segment = Detector(TABLE).group(Detector(TABLE).segments(lab, Detector(TABLE).similarity(lab)), lab)[0][0]
+    detection = Detector(TABLE).judge(segment, frame)
+    assert detection is not None and abs(detection.box[0] + detection.box[2] / 2 - 100) <= 3, detection
+    assert 60 <= detection.box[2] <= 72, "the box spans both halves"
 
 
 def test_the_shape_check_rejects_a_box_a_hydrant_and_a_barrels_stripes() -> None:
