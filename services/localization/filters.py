@@ -77,7 +77,9 @@ def _positive_definite(P: Array) -> Array:
             continue
         return candidate
     eigen, vectors = np.linalg.eigh(P)
-    floored: Array = (vectors * np.maximum(eigen, 1e-9)) @ vectors.T
+    # a floor relative to the largest eigenvalue: an absolute one is below rounding for a huge covariance
+    floor = max(1e-9, 1e-12 * float(np.max(np.abs(eigen))))
+    floored: Array = (vectors * np.maximum(eigen, floor)) @ vectors.T
     return floored
 
 
@@ -204,7 +206,10 @@ class _VectorisedSigmaPoints(MerweScaledSigmaPoints):  # type: ignore[misc]
         try:
             U = np.linalg.cholesky(scale * P).T  # rows of the upper factor, as filterpy's
         except np.linalg.LinAlgError:
-            U = np.linalg.cholesky(scale * _positive_definite(P)).T
+            try:
+                U = np.linalg.cholesky(scale * _positive_definite(P)).T
+            except np.linalg.LinAlgError:  # beyond repair in floating point: the variances alone
+                U = np.diag(np.sqrt(scale * np.maximum(np.diag(P), 0.0)))
         return np.vstack((x, x + U, x - U))
 
 
@@ -240,7 +245,8 @@ class _VectorisedUkf(UnscentedKalmanFilter):  # type: ignore[misc]
         K = Pxz @ SI
         self.x = _normalised(x + K @ y)
         P = self.P - K @ S @ K.T
-        self.P = 0.5 * (P + P.T)
+        # rounding can take a variance below zero after a very confident correction: repair it then
+        self.P = 0.5 * (P + P.T) if min(P.flat[::_STRIDE].tolist()) > 0.0 else _positive_definite(P)
         return d2
 
 

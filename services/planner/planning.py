@@ -478,6 +478,8 @@ def _ompl(
         states = [(s[0], s[1]) for s in path.getStates()]
         candidate = string_pull(costmap, [start, *states[1:], goal] if states[-1] != goal else [start, *states[1:]])
         simplify_s_used += time.perf_counter() - began
+        if not all(costmap.segment_free(p, q) for p, q in itertools.pairwise(candidate)):
+            continue  # OMPL checks motions at its own resolution; a segment the cost map calls blocked is not a route
         if best is None or path_length(candidate) < path_length(best):
             best, raw_length = candidate, length
             if keep_tree:

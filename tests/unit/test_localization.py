@@ -248,3 +248,24 @@ def test_any_input_sequence_keeps_the_estimate_finite_and_positive_definite(even
     assert estimate is not None
     assert np.all(np.isfinite(estimate.x)) and np.all(np.isfinite(estimate.P))
     np.linalg.cholesky(estimate.P + np.eye(DIM) * 1e-12)
+
+
+@pytest.mark.parametrize("kind", list(FilterKind))
+def test_an_absurd_wheel_speed_after_a_spin_leaves_a_usable_covariance(kind) -> None:
+    """A sequence the fuzz test found: a 198 rad/s gyro spike, then one wheel at 6e14 rad/s."""
+    estimator = started(kind)
+    zero = np.zeros(3)
+    events = [("imu", 0.0, zero)] * 8 + [("imu", 2.0, zero), ("imu", 0.0, np.array([0.0, 0.0, 198.0])),
+                                         ("imu", -1.0, zero), ("wheels", 0.0, None), ("imu", 4.0, zero),
+                                         ("imu", 0.0, zero), ("gps", 0.0, None)]  # fmt: skip
+    for what, dt, gyro in events:
+        t = (estimator.t_s or 0.0) + dt
+        if what == "imu":
+            estimator.on_imu(t, gyro, zero, zero)
+        elif what == "wheels":
+            estimator.on_wheels(t, 0.0, 606541656883200.0)
+        else:
+            estimator.on_gps(t, 0.0, 0.0, 0.0, 0.0, zero)
+    estimate = estimator.estimate()
+    assert estimate is not None and np.all(np.isfinite(estimate.x)) and np.all(np.isfinite(estimate.P))
+    np.linalg.cholesky(estimate.P + np.eye(DIM) * 1e-12)
