@@ -8,7 +8,7 @@ white balance, sensor noise and motion blur. How all of that looks is a
 ``Look`` (``looks.py``): the simulator keeps one for a run
 (``Look.plain(course lighting)``), the labelled sets draw one per frame.
 Everything is drawn with OpenCV polygon fills so a frame costs a few
-milliseconds. ``render(..., labels=True)`` also returns each cone's box and
+milliseconds. ``render_labelled`` also returns each cone's box and
 the fraction of it that is visible (in the frame and not hidden).
 """
 
@@ -91,7 +91,6 @@ class Camera:
         self.mount_height_m = mount_height_m
         self.look = Look.plain(lighting)
         self.quality = jpeg_quality
-        self.rng = rng
         self._backgrounds: dict[Look, NDArray[np.uint8]] = {}
         # a real sensor is never noiseless, and no two of its frames are the same bytes (vision takes repeated
         # frames for a frozen camera): at least 1 grey level of noise, the patterns taken in turn
@@ -199,11 +198,10 @@ class Camera:
     # ------------------------------------------------------------------ frames
 
     def render(
-        self, pose: tuple[float, float, float], yaw_rate_rps: float = 0.0, *, look: Look | None = None,
-        labels: bool = False,
-    ) -> NDArray[np.uint8]:  # fmt: skip
+        self, pose: tuple[float, float, float], yaw_rate_rps: float = 0.0, *, look: Look | None = None
+    ) -> NDArray[np.uint8]:
         """A BGR frame seen from ``pose`` = (x, y, yaw) of the camera, ENU, in ``look`` (the camera's own)."""
-        image, _ = self.render_labelled(pose, yaw_rate_rps, look=look, labels=labels)
+        image, _ = self.render_labelled(pose, yaw_rate_rps, look=look, labels=False)
         return image
 
     def render_labelled(

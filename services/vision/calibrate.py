@@ -137,19 +137,19 @@ def colour_samples(
     return np.concatenate(inside), background_pixels, np.concatenate(weights)
 
 
-def _share_above(
-    pixels: NDArray[np.uint8],
-    s: Similarity,
-    threshold: float,
-    weights: NDArray[np.float32] | None = None,
-    *,
-    table: VisionTable | None = None,
-) -> float:
-    """Share of Lab ``pixels`` whose similarity (the detector's, with bounds ``s``) is above ``threshold``."""
+def _similarities(pixels: NDArray[np.uint8], s: Similarity) -> NDArray[np.float32]:
+    """The detector's similarity, with bounds ``s``, of each of the Lab ``pixels`` (N x 3)."""
     if len(pixels) == 0:
+        return np.zeros(0, np.float32)
+    detector = Detector(VisionTable().model_copy(update={"similarity": s}))
+    return detector.similarity(np.ascontiguousarray(pixels.reshape(-1, 1, 3))).ravel()
+
+
+def _share(similarity: NDArray[np.float32], threshold: float, weights: NDArray[np.float32] | None = None) -> float:
+    """Share (weighted, if given) of the similarities above ``threshold``."""
+    if len(similarity) == 0:
         return 0.0
-    detector = Detector((table or VisionTable()).model_copy(update={"similarity": s}))
-    above = detector.similarity(np.ascontiguousarray(pixels.reshape(-1, 1, 3))).ravel() > threshold
+    above = similarity > threshold
     if weights is None:
         return float(above.mean())
     return float((above * weights).sum() / weights.sum())
@@ -191,8 +191,9 @@ def fit_colour(
 
     def objective(bounds: NDArray[np.float64]) -> float:
         s = _similarity(bounds)
-        seeds, grown = _share_above(kept, s, t_h, kept_weights), _share_above(kept, s, t_g, kept_weights)
-        return 0.5 * (seeds + grown) - BACKGROUND_WEIGHT * _share_above(background, s, t_g)
+        cone_similarity = _similarities(kept, s)
+        seeds, grown = _share(cone_similarity, t_h, kept_weights), _share(cone_similarity, t_g, kept_weights)
+        return 0.5 * (seeds + grown) - BACKGROUND_WEIGHT * _share(_similarities(background, s), t_g)
 
     # the start: the kept pixels' quantiles, the best of a small grid
     start = max((_quantile_bounds(kept_values, q, e) for q in OPTIMAL_QUANTILES for e in EXTENSIONS), key=objective)
@@ -213,7 +214,7 @@ def fit_colour(
                     if value > best + 1e-6:
                         bounds, best, improved = trial, value, True
     s = _similarity(bounds)
-    return s, _share_above(kept, s, t_g, kept_weights), _share_above(background, s, t_g)
+    return s, _share(_similarities(kept, s), t_g, kept_weights), _share(_similarities(background, s), t_g)
 
 
 def _quantile_bounds(kept: NDArray[np.float32], q: float, extension: float) -> NDArray[np.float64]:

@@ -24,7 +24,6 @@ fraction of it in view. Tuning uses ``TUNING_SEED``; figures are reported on
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
@@ -133,12 +132,6 @@ class Frames:
             cone_left = distance * math.sin(bearing) * forward / max(distance * math.cos(bearing), 0.1)
             props.append(random_prop(rng, kind, forward_m=forward, left_m=cone_left + float(rng.uniform(-0.1, 0.1))))
         return Look(**{**look.__dict__, "props": tuple(props)})
-
-    def __iter__(self) -> Iterator[LabelledImage]:
-        k = 0
-        while True:
-            yield self.frame(k)
-            k += 1
 
 
 def generate(count: int, *, seed: int = HELD_OUT_SEED, looks: str = "random") -> LabelledSet:
