@@ -35,7 +35,7 @@ eval-tune: .venv/.magellan-lock
 	$(VENV)/magellan eval build/eval-tune/courses --results build/eval-tune/results.jsonl $(ARGS)
 
 lint: .venv/.magellan-lock
-	$(VENV)/ruff check . && $(VENV)/ruff format --check . && $(VENV)/mypy .
+	$(VENV)/ruff check . && $(VENV)/ruff format --check . && $(VENV)/mypy . && $(VENV)/lint-imports --no-cache
 
 schemas: .venv/.magellan-lock
 	$(VENV)/magellan schemas export schemas/json

@@ -96,10 +96,6 @@ class Quaternion(Model):
         """Rotation about z by ``yaw_rad`` (counter-clockwise from east)."""
         return cls(w=math.cos(yaw_rad / 2), x=0.0, y=0.0, z=math.sin(yaw_rad / 2))
 
-    def yaw_rad(self) -> float:
-        """Heading about z, radians, counter-clockwise from east."""
-        return math.atan2(2 * (self.w * self.z + self.x * self.y), 1 - 2 * (self.y**2 + self.z**2))
-
 
 def square_matrix(size: int, description: str) -> Any:
     """A row-major ``size`` x ``size`` float matrix field of exactly that many entries."""

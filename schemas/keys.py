@@ -80,7 +80,6 @@ class KeySpec:
     model: type[Model] | None
     kind: KeyKind
     publisher: str
-    subscribers: tuple[str, ...]
     rate_hz: float | None
     description: str
     encoding: Encoding = Encoding.JSON
@@ -117,7 +116,6 @@ def _topic(
     template: str,
     model: type[Model],
     publisher: str,
-    subscribers: tuple[str, ...],
     rate_hz: float | None,
     description: str,
     *,
@@ -131,7 +129,6 @@ def _topic(
         model,
         KeyKind.TOPIC,
         publisher,
-        subscribers,
         rate_hz,
         description,
         encoding=encoding,
@@ -141,27 +138,22 @@ def _topic(
     )
 
 
-ALL = "all"
-FUNCTIONAL = ("localization", "motion", "vision", "planner")
-
-GPS = _topic("sensors/gps", GpsFix, EXECUTIVE, ("localization",), 5.0, "GNSS fix, WGS84, with velocity and HDOP.")
-IMU = _topic("sensors/imu", Imu, EXECUTIVE, ("localization",), 100.0, "9-axis IMU sample, body frame.")
+GPS = _topic("sensors/gps", GpsFix, EXECUTIVE, 5.0, "GNSS fix, WGS84, with velocity and HDOP.")
+IMU = _topic("sensors/imu", Imu, EXECUTIVE, 100.0, "9-axis IMU sample, body frame.")
 WHEELS = _topic(
     "sensors/wheels",
     WheelOdometry,
     EXECUTIVE,
-    ("localization", "motion", "vision"),
     50.0,
     "Wheel angular speeds and encoder counts.",
 )
-SONAR = _topic("sensors/sonar", SonarScan, EXECUTIVE, ("motion", "planner"), 10.0, "The 11 ultrasonic ranges.")
-BUMPER = _topic("sensors/bumper", Bumper, EXECUTIVE, ("motion", "vision", "orchestrator"), 20.0, "Front contact bar.")
-BUTTONS = _topic("sensors/buttons", Buttons, EXECUTIVE, ("orchestrator",), 10.0, "Start and stop buttons.")
+SONAR = _topic("sensors/sonar", SonarScan, EXECUTIVE, 10.0, "The 11 ultrasonic ranges.")
+BUMPER = _topic("sensors/bumper", Bumper, EXECUTIVE, 20.0, "Front contact bar.")
+BUTTONS = _topic("sensors/buttons", Buttons, EXECUTIVE, 10.0, "Start and stop buttons.")
 CAMERA = _topic(
     "sensors/camera",
     CameraFrameHeader,
     EXECUTIVE,
-    ("vision",),
     10.0,
     "Forward camera: JPEG payload, header model in the attachment.",
     encoding=Encoding.JPEG,
@@ -170,19 +162,15 @@ POSE = _topic(
     "state/pose",
     PoseWithCovariance,
     "localization",
-    ("motion", "planner", "vision", "orchestrator"),
     50.0,
     "Fused pose, velocity and covariance in ENU.",
 )
-TARGET = _topic("state/target", TargetTrack, "vision", ("motion", "orchestrator"), 10.0, "Tracked cone, body frame.")
-ROUTE = _topic(
-    "plan/route", Route, "planner", ("motion",), None, "Planned route as ENU segments, on each plan.", lossless=True
-)
+TARGET = _topic("state/target", TargetTrack, "vision", 10.0, "Tracked cone, body frame.")
+ROUTE = _topic("plan/route", Route, "planner", None, "Planned route as ENU segments, on each plan.", lossless=True)
 WHEEL_SPEEDS = _topic(
     "actuators/wheel_speeds",
     WheelSpeedCommand,
     "motion",
-    (EXECUTIVE,),
     20.0,
     "Wheel-speed setpoints for the executive level's MRAC.",
     urgent=True,
@@ -191,7 +179,6 @@ ESTOP = _topic(
     "actuators/estop",
     EStop,
     "orchestrator",
-    (EXECUTIVE, "motion"),
     None,
     "Emergency stop; the executive level zeroes the motors at once.",
     urgent=True,
@@ -201,7 +188,6 @@ FSM_STATE = _topic(
     "orchestrator/state",
     FsmState,
     "orchestrator",
-    (ALL,),
     1.0,
     "Current FSM state, on every transition and once a second.",
     lossless=True,
@@ -210,7 +196,6 @@ FSM_TRANSITION = _topic(
     "orchestrator/transition",
     FsmTransition,
     "orchestrator",
-    (ALL,),
     None,
     "Each FSM transition with its trigger.",
     lossless=True,
@@ -219,7 +204,6 @@ SIM_CLOCK = _topic(
     "sim/clock",
     Clock,
     "simulator",
-    (ALL,),
     100.0,
     "Simulation time; services follow it in simulation (in lockstep: one step each).",
     sim_only=True,
@@ -229,7 +213,6 @@ STEP_DONE = _topic(
     "sim/step_done/{service}",
     StepDone,
     "{service}",
-    ("simulator",),
     50.0,
     "Lockstep: the service has consumed the step (services/common/lockstep.py).",
     sim_only=True,
@@ -239,7 +222,6 @@ GROUND_TRUTH = _topic(
     "sim/ground_truth",
     GroundTruth,
     "simulator",
-    ("referee",),
     50.0,
     "True robot state; never read by the functional level.",
     sim_only=True,
@@ -249,7 +231,6 @@ REFEREE = _topic(
     "sim/referee",
     RefereeReport,
     "simulator",
-    ("referee",),
     2.0,
     "The referee's score of the run: cones touched, time, collisions.",
     sim_only=True,
@@ -261,7 +242,6 @@ HEALTH = KeySpec(
     Health,
     KeyKind.TOPIC,
     "{service}",
-    (ALL,),
     1.0,
     "Periodic health and counters of a service.",
 )
@@ -270,7 +250,6 @@ CONDITION = KeySpec(
     ConditionEvent,
     KeyKind.TOPIC,
     "{service}",
-    ("orchestrator",),
     None,
     "A condition raised or cleared by a module.",
     lossless=True,
@@ -280,7 +259,6 @@ ACTION = KeySpec(
     ActionRequest,
     KeyKind.QUERYABLE,
     "{service}",
-    ("orchestrator",),
     None,
     "An action a module serves; params validated by its own model.",
     reply_model=ActionReply,
@@ -290,7 +268,6 @@ REGISTRY = KeySpec(
     None,
     KeyKind.QUERYABLE,
     "{service}",
-    ("orchestrator",),
     None,
     "What the service declares: actions, conditions, keys.",
     reply_model=RegistryReply,
@@ -300,7 +277,6 @@ ALIVE = KeySpec(
     None,
     KeyKind.LIVELINESS,
     "{service}",
-    ("orchestrator", EXECUTIVE),
     None,
     "Liveliness token held while the service runs.",
 )

@@ -16,7 +16,7 @@ from rich.table import Table
 
 from schemas.export import export
 from schemas.keys import SERVICES
-from services import catalog, keytable
+from services import catalog, keytable, robotdoc
 from services.common.client import ServiceClient
 from services.common.session import open_session
 from services.common.settings import DEFAULT_LOCATOR, ZenohMode, ZenohSettings
@@ -63,6 +63,26 @@ def keys(
     for column in keytable.COLUMNS:
         table.add_column(column, overflow="fold")
     for row in keytable.rows():
+        table.add_row(*row)
+    console.print(table)
+
+
+@app.command()
+def robot(
+    markdown: Annotated[bool, typer.Option("--markdown", help="print a Markdown table")] = False,
+    toml: Annotated[bool, typer.Option("--toml", help="print the [rover] tables of a settings file")] = False,
+) -> None:
+    """Print the robot description (table [rover] of the settings file): every field, its default and unit."""
+    if toml:
+        sys.stdout.write(robotdoc.toml())
+        return
+    if markdown:
+        sys.stdout.write(robotdoc.markdown())
+        return
+    table = Table(title="The robot description, [rover] of the settings file")
+    for column in robotdoc.COLUMNS:
+        table.add_column(column, overflow="fold")
+    for row in robotdoc.rows():
         table.add_row(*row)
     console.print(table)
 
@@ -309,13 +329,14 @@ def plan_offline(
     """Plan the course off-line (cone order, each leg) and draw map, configuration space, trees and route."""
     # imported here: OMPL and OpenCV would slow every other command's start
     from schemas.files import FileError  # noqa: PLC0415
+    from schemas.robot import RobotDescription  # noqa: PLC0415
     from services.planner.offline import plan_course  # noqa: PLC0415
     from services.planner.planning import PlanFailure  # noqa: PLC0415
     from services.planner.settings import PlannerTable  # noqa: PLC0415
     from services.simulator.settings import BUILTIN_COURSE  # noqa: PLC0415
 
     try:
-        found = plan_course(course or BUILTIN_COURSE, PlannerTable(planner=planner), output)
+        found = plan_course(course or BUILTIN_COURSE, PlannerTable(planner=planner), RobotDescription().body, output)
     except FileError as error:
         errors.print(str(error), markup=False, highlight=False)
         raise typer.Exit(1) from None
@@ -464,11 +485,13 @@ def motion_sysid(
 ) -> None:
     """Fit h and a of Eq. 14 from a recorded step response (the values the MRAC's Eq. 16 starts from)."""
     from schemas.files import FileError  # noqa: PLC0415
-    from services.executive.mrac import PlantParams  # noqa: PLC0415
+    from schemas.robot import RobotDescription  # noqa: PLC0415
+    from services.common.kinematics import PlantParams  # noqa: PLC0415
     from services.motion.sysid import fit, read_record, simulated_record, write_record  # noqa: PLC0415
 
     if demo:
-        write_record(record, *simulated_record(PlantParams(h=12.0, a=4.0)))
+        drive = RobotDescription().drive
+        write_record(record, *simulated_record(PlantParams(h=drive.nominal_h, a=drive.nominal_a)))
     try:
         found = fit(*read_record(record))
     except FileError as error:
@@ -570,8 +593,8 @@ def vision_render(
     """Render a labelled set (COCO, as CVAT exports it) from the simulator's camera."""
     from rich.progress import Progress as Bar  # noqa: PLC0415
 
-    from services.vision.dataset import SPLITS, Frames  # noqa: PLC0415
-    from services.vision.dataset import write as write_set  # noqa: PLC0415
+    from services.tools.vision_dataset import SPLITS, Frames  # noqa: PLC0415
+    from services.tools.vision_dataset import write as write_set  # noqa: PLC0415
     from services.vision.labels import LabelledSet  # noqa: PLC0415
 
     if split not in SPLITS or looks not in ("random", "plain"):
@@ -656,8 +679,8 @@ def vision_calibrate(
     from rich.progress import Progress as Bar  # noqa: PLC0415
 
     from schemas.files import FileError  # noqa: PLC0415
+    from services.tools.vision_dataset import TUNING_SEED, generate  # noqa: PLC0415
     from services.vision import calibrate  # noqa: PLC0415
-    from services.vision.dataset import TUNING_SEED, generate  # noqa: PLC0415
     from services.vision.detector import Detector  # noqa: PLC0415
     from services.vision.settings import VisionTable  # noqa: PLC0415
 

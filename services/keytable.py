@@ -1,10 +1,28 @@
-"""The key table of the registry as rows, for ``magellan keys`` and docs/architecture.md."""
+"""The key table of the registry as rows, for ``magellan keys`` and docs/architecture.md.
+
+Who publishes a key is the registry's (``KeySpec.publisher``); who reads it comes from what each service
+declares (its package's ``INTERFACE``, which its node is held to), so the table follows the code.
+"""
 
 from __future__ import annotations
 
+from schemas import keys
 from schemas.keys import REGISTRY_KEYS, KeySpec
+from services import gateway, launch, localization, motion, orchestrator, planner, simulator, vision
+from services.common.interface import EVERY_SERVICE, NODE_SUBSCRIBES, Interface
 
 COLUMNS = ("key", "kind", "model", "publisher", "subscribers", "rate (Hz)")
+INTERFACES: tuple[Interface, ...] = (
+    orchestrator.INTERFACE,
+    localization.INTERFACE,
+    motion.INTERFACE,
+    vision.INTERFACE,
+    planner.INTERFACE,
+    gateway.INTERFACE,
+    simulator.INTERFACE,
+    launch.INTERFACE,
+)
+"""Every declaration, in the order of ``schemas.keys.SERVICES`` (the launcher's last)."""
 
 
 def _model_name(spec: KeySpec) -> str:
@@ -25,6 +43,22 @@ def _rate(spec: KeySpec) -> str:
     return {"topic": "on change", "queryable": "on request", "liveliness": "held"}[spec.kind.value]
 
 
+def publishers(spec: KeySpec) -> str:
+    """Who publishes (serves, holds) ``spec``."""
+    if spec.publisher == EVERY_SERVICE:
+        return "every service"
+    if spec.publisher == keys.EXECUTIVE:
+        return "executive (" + ", ".join(i.name for i in INTERFACES if i.executive) + ")"
+    return spec.publisher
+
+
+def subscribers(spec: KeySpec) -> tuple[str, ...]:
+    """Who reads ``spec``, from the declarations."""
+    if spec in NODE_SUBSCRIBES:
+        return ("every service",)
+    return tuple(interface.name for interface in INTERFACES if interface.uses(spec))
+
+
 def rows() -> list[tuple[str, ...]]:
     """One row per key template, in registry order."""
     return [
@@ -32,8 +66,8 @@ def rows() -> list[tuple[str, ...]]:
             spec.template,
             spec.kind.value + (" (sim only)" if spec.sim_only else ""),
             _model_name(spec),
-            spec.publisher,
-            ", ".join(spec.subscribers),
+            publishers(spec),
+            ", ".join(subscribers(spec)) or "(recorded only)",
             _rate(spec),
         )
         for spec in REGISTRY_KEYS

@@ -1,4 +1,4 @@
-// Host-side test of MagellanLink against the Python implementation (services/gateway/protocol.py).
+// Host-side test of MagellanLink against the Python implementation (services/executive/protocol.py).
 //
 //   test_link vectors FILE   check every line of firmware/test/vectors.txt: encode, decode, every bit flip refused
 //   test_link encode         stdin lines "TYPE SEQ PAYLOAD_HEX" -> stdout frame hex (for the Python cross-check)

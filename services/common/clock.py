@@ -15,9 +15,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
-log = logging.getLogger(__name__)
+from services.common.kinematics import NS_PER_S
 
-NS_PER_S = 1_000_000_000
+log = logging.getLogger(__name__)
 
 
 class Clock(Protocol):

@@ -44,9 +44,11 @@ from schemas.messages import (
     StepDone,
 )
 from services.common.client import ServiceClient
-from services.common.clock import NS_PER_S, Clock, SimClock, TimerSet, WallClock
+from services.common.clock import Clock, SimClock, TimerSet, WallClock
 from services.common.codec import Counters, DecodeError, decode, encode
 from services.common.errors import ActionError
+from services.common.interface import Interface
+from services.common.kinematics import NS_PER_S
 from services.common.lockstep import Inbox, KeyFilter, StepStats, merge_counts, settle, wait_for
 from services.common.session import open_session
 from services.common.settings import CommonSettings
@@ -187,10 +189,21 @@ class _Action:
 class Node:
     """One service's presence on the Zenoh network. Use as a context manager, then ``run()``."""
 
-    def __init__(self, name: str, settings: CommonSettings, *, session: zenoh.Session | None = None) -> None:
+    def __init__(
+        self,
+        name: str,
+        settings: CommonSettings,
+        *,
+        session: zenoh.Session | None = None,
+        interface: Interface | None = None,
+    ) -> None:
         if name not in keys.SERVICES and not name.isidentifier():
             raise ValueError(f"{name!r} is not a service name")
+        if interface is not None and interface.name != name:
+            raise ValueError(f"the interface of {interface.name} does not belong to {name}")
         self.name = name
+        self.interface = interface
+        """The service's declared use of the keys (None for tools and tests: not checked)."""
         self.settings = settings
         self.robot = settings.robot
         self.counters = Counters()
@@ -284,6 +297,8 @@ class Node:
         """Declare a publisher of ``spec``'s model on its concrete key."""
         if spec.kind is not keys.KeyKind.TOPIC:
             raise ValueError(f"{spec.template} is a {spec.kind.value}, not a topic")
+        if self.interface is not None and not self.interface.owns(spec):
+            raise ValueError(f"{self.name} does not publish {spec.template} (its publisher is {spec.publisher})")
         publisher: Publisher[Any] = Publisher(self, spec, self.key(spec, **parts))
         self._declared.append(publisher)
         self._publishes.add(publisher.key)
@@ -317,6 +332,8 @@ class Node:
         """
         if spec.kind is not keys.KeyKind.TOPIC or spec.model is None:
             raise ValueError(f"{spec.template} is not a topic with a model")
+        if self.interface is not None and not self.interface.may_subscribe(spec):
+            raise ValueError(f"{self.name} does not declare {spec.template} among its subscriptions")
         model = spec.model
         expression = spec.pattern(robot=self.robot, **parts)
         counter_in, counter_rej = f"in.{spec.template}", f"rejected.{spec.template}"
@@ -390,8 +407,14 @@ class Node:
         if counted:
             self.subscribed.add(expression)
 
-    def watch(self, expression: str, callback: Callable[[zenoh.Sample], None]) -> None:
-        """Follow the liveliness tokens on ``expression`` (PUT when one appears, DELETE when it goes)."""
+    def watch(self, spec: KeySpec, callback: Callable[[zenoh.Sample], None], **parts: str) -> None:
+        """Follow the liveliness tokens of ``spec`` (missing parts are wildcards): PUT when one appears, DELETE
+        when it goes."""
+        if spec.kind is not keys.KeyKind.LIVELINESS:
+            raise ValueError(f"{spec.template} is not a liveliness token")
+        if self.interface is not None and spec not in self.interface.watches:
+            raise ValueError(f"{self.name} does not declare {spec.template} among the tokens it watches")
+        expression = spec.pattern(robot=self.robot, **parts)
         self._declared.append(self.session.liveliness().declare_subscriber(expression, callback))
 
     def _advance_sim(self, message: Any) -> None:

@@ -20,6 +20,7 @@ import zenoh
 from schemas.files import FileError
 from services.common.clock import SimClock
 from services.common.errors import StartupError
+from services.common.interface import Interface
 from services.common.node import Node
 from services.common.settings import CommonSettings, SettingsError, load_settings, merge, parse_assignment
 
@@ -100,8 +101,12 @@ def service_main(
     *,
     description: str = "",
     flags: dict[str, Flag] | None = None,
+    interface: Interface,
 ) -> int:
     """Parse flags, load settings, open the node, let ``build`` declare the service, run it.
+
+    The node holds the service to ``interface`` (its package's ``INTERFACE``): a subscription or a
+    publisher it does not declare is refused at start.
 
     ``build`` refuses to start by raising ``FileError`` or ``StartupError``. Exit codes: 0
     after a clean stop, 2 for bad settings or input files, 3 if Zenoh cannot open.
@@ -125,7 +130,7 @@ def service_main(
     configure_logging(name, settings.log.level)
     zenoh.init_log_from_env_or("error")
     try:
-        node = Node(name, settings)
+        node = Node(name, settings, interface=interface)
     except zenoh.ZError as error:
         log.error("cannot open the Zenoh session: %s", error)
         return 3

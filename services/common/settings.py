@@ -26,6 +26,7 @@ from pydantic_settings import BaseSettings, EnvSettingsSource, PydanticBaseSetti
 
 from schemas.base import NAME_PATTERN
 from schemas.keys import DEFAULT_ROBOT, SERVICES
+from schemas.robot import RobotDescription
 
 ENV_PREFIX = "MAGELLAN_"
 SETTINGS_FILE_ENV = "MAGELLAN_SETTINGS"
@@ -108,6 +109,9 @@ class CommonSettings(BaseSettings):
     model_config = SettingsConfigDict(extra="forbid", env_prefix=ENV_PREFIX, env_nested_delimiter="__")
 
     robot: str = Field(default=DEFAULT_ROBOT, pattern=NAME_PATTERN, description="Robot name in every key.")
+    rover: RobotDescription = Field(
+        default_factory=RobotDescription, description="The robot description: body, drive, camera, sonar, bumper."
+    )
     zenoh: ZenohSettings = Field(default_factory=ZenohSettings)
     clock: ClockSettings = Field(default_factory=ClockSettings)
     log: LogSettings = Field(default_factory=LogSettings)

@@ -11,9 +11,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from services.common.kinematics import NS_PER_S
 from services.executive.mrac import MracParams, MracWheel
-
-NS_PER_S = 1_000_000_000
 
 
 @dataclass(frozen=True)

@@ -26,52 +26,44 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-
-@dataclass(frozen=True)
-class PlantParams:
-    """Eq. 14: dphi/dt = -a phi + h u, with phi in rad/s and u in volts."""
-
-    h: float
-    """Input gain, rad/s^2 per volt."""
-    a: float
-    """Pole, 1/s (the time constant is 1/a)."""
-
-    def step(self, phi: float, u: float, dt: float) -> float:
-        """Exact zero-order-hold response over ``dt`` s to a constant voltage ``u``."""
-        decay = math.exp(-self.a * dt)
-        return decay * phi + (self.h / self.a) * (1.0 - decay) * u
+from schemas.robot import Drive
+from services.common.kinematics import PlantParams
 
 
 @dataclass(frozen=True)
 class MracParams:
-    """Design of the controller; the default rho fit the default plant (h=12, a=4) by Eq. 16."""
+    """Design of the controller (``for_drive`` builds it from the robot description)."""
 
-    h_m: float = 8.0
+    h_m: float
     """Reference model gain (Eq. 15), 1/s; h_m = a_m gives unit steady-state gain."""
-    a_m: float = 8.0
+    a_m: float
     """Reference model pole (Eq. 15), 1/s: the wheel should settle in about 4/a_m s."""
-    gamma: float = 0.002
+    gamma: float
     """Adaptation gain gamma (Eqs. 20-21); the paper's T_v gamma is gamma times the period."""
-    u_max_v: float = 12.0
+    u_max_v: float
     """Motor voltage limit, V."""
-    rho1_init: float = 8.0 / 12.0
+    rho1_init: float
     """Initial rho1 (Eq. 16: h_m / h for the nominal plant)."""
-    rho2_init: float = (8.0 - 4.0) / 12.0
+    rho2_init: float
     """Initial rho2 (Eq. 16: (a_m - a) / h for the nominal plant)."""
     rho1_bounds: tuple[float, float] = (0.05, 10.0)
     rho2_bounds: tuple[float, float] = (-2.0, 5.0)
 
     @classmethod
-    def for_plant(cls, plant: PlantParams, **overrides: float) -> MracParams:
-        """Parameters whose initial rho match the ideal values of Eq. 16 for ``plant``."""
-        base = cls(**overrides)  # type: ignore[arg-type]
-        return cls(
-            **{
-                **base.__dict__,
-                "rho1_init": base.h_m / plant.h,
-                "rho2_init": (base.a_m - plant.a) / plant.h,
-            }
+    def for_drive(cls, drive: Drive) -> MracParams:
+        """The robot description's speed loop, started at Eq. 16's rho for its nominal plant."""
+        return cls.for_plant(
+            PlantParams(drive.nominal_h, drive.nominal_a),
+            h_m=drive.reference_h,
+            a_m=drive.reference_a,
+            gamma=drive.gamma,
+            u_max_v=drive.max_voltage_v,
         )
+
+    @classmethod
+    def for_plant(cls, plant: PlantParams, *, h_m: float, a_m: float, gamma: float, u_max_v: float) -> MracParams:
+        """Parameters whose initial rho match the ideal values of Eq. 16 for ``plant``."""
+        return cls(h_m, a_m, gamma, u_max_v, rho1_init=h_m / plant.h, rho2_init=(a_m - plant.a) / plant.h)
 
 
 @dataclass
@@ -125,21 +117,3 @@ class MracWheel:
 
 def _clip(value: float, bounds: tuple[float, float]) -> float:
     return max(bounds[0], min(bounds[1], value))
-
-
-def wheel_setpoints(
-    v_mps: float, omega_rps: float, *, wheel_radius_m: float, half_track_m: float
-) -> tuple[float, float]:
-    """Eq. 23: (right, left) wheel angular speeds, rad/s, for body speeds v (m/s) and omega (rad/s)."""
-    right = (v_mps + half_track_m * omega_rps) / wheel_radius_m
-    left = (v_mps - half_track_m * omega_rps) / wheel_radius_m
-    return right, left
-
-
-def body_velocity(
-    right_rps: float, left_rps: float, *, wheel_radius_m: float, half_track_m: float
-) -> tuple[float, float]:
-    """Eq. 2 in the body frame: (v, omega) from the wheel speeds; the inverse of Eq. 23."""
-    v = wheel_radius_m / 2.0 * (right_rps + left_rps)
-    omega = wheel_radius_m / (2.0 * half_track_m) * (right_rps - left_rps)
-    return v, omega

@@ -21,6 +21,7 @@ import cv2
 
 from schemas.base import Header
 from schemas.messages import CameraFrameHeader
+from schemas.robot import CameraMount
 from services.common.codec import Counters
 from services.gateway.settings import CameraParams
 
@@ -44,33 +45,34 @@ class CameraReader:
     def __init__(
         self,
         params: CameraParams,
+        mount: CameraMount,
         publish: Callable[[CameraFrameHeader, bytes], None],
         now_ns: Callable[[], int],
         counters: Counters,
     ) -> None:
-        self.params, self.publish, self.now_ns, self.counters = params, publish, now_ns, counters
+        self.params, self.mount, self.publish, self.now_ns, self.counters = params, mount, publish, now_ns, counters
 
     def header(self, stamp_ns: int) -> CameraFrameHeader:
         """The attachment of a frame taken at ``stamp_ns``."""
-        p = self.params
+        m = self.mount
         return CameraFrameHeader(
             header=Header(stamp_ns=stamp_ns, frame_id="camera"),
-            width_px=p.width_px,
-            height_px=p.height_px,
-            fx_px=p.fx_px,
-            fy_px=p.fy_px,
-            cx_px=p.cx_px,
-            cy_px=p.cy_px,
-            mount_height_m=p.mount_height_m,
+            width_px=m.width_px,
+            height_px=m.height_px,
+            fx_px=m.fx_px,
+            fy_px=m.fy_px,
+            cx_px=m.cx_px,
+            cy_px=m.cy_px,
+            mount_height_m=m.height_m,
         )
 
     def encode(self, image: Any) -> bytes:
         """JPEG bytes of a frame at the calibrated size."""
-        p = self.params
-        if image.shape[1] != p.width_px or image.shape[0] != p.height_px:
+        m = self.mount
+        if image.shape[1] != m.width_px or image.shape[0] != m.height_px:
             self.counters.add("camera.resized")
-            image = cv2.resize(image, (p.width_px, p.height_px), interpolation=cv2.INTER_AREA)
-        ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, p.jpeg_quality])
+            image = cv2.resize(image, (m.width_px, m.height_px), interpolation=cv2.INTER_AREA)
+        ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, self.params.jpeg_quality])
         if not ok:
             raise RuntimeError("JPEG encoding failed")
         return bytes(data)
@@ -97,8 +99,8 @@ class CameraReader:
 
     def _serve(self, capture: Any, stop: threading.Event) -> None:
         if self.params.source.isdigit():
-            capture.set(cv2.CAP_PROP_FRAME_WIDTH, self.params.width_px)
-            capture.set(cv2.CAP_PROP_FRAME_HEIGHT, self.params.height_px)
+            capture.set(cv2.CAP_PROP_FRAME_WIDTH, self.mount.width_px)
+            capture.set(cv2.CAP_PROP_FRAME_HEIGHT, self.mount.height_px)
         period = 1.0 / self.params.rate_hz
         next_at = time.monotonic()
         failures = 0

@@ -27,13 +27,14 @@ import numpy as np
 
 from schemas.base import FRAME_BASE, Header, Vector3
 from schemas.messages import Bumper, Buttons, FsmState, Imu, SonarScan, WheelOdometry
+from schemas.robot import RobotDescription
+from services.common.kinematics import NS_PER_S
 from services.executive.controller import ExecutiveParams, SpeedController
-from services.executive.mrac import MracParams, PlantParams
-from services.gateway.protocol import ButtonsState, ImuSample, Light, Motor, Odometry, Sonar
+from services.executive.mrac import MracParams
+from services.executive.protocol import ButtonsState, ImuSample, Light, Motor, Odometry, Sonar
 from services.gateway.settings import GatewayTable
 
 US_PER_S = 1_000_000
-NS_PER_S = 1_000_000_000
 MAX_PERIOD_S = 0.25
 """An odometry gap longer than this (a link outage) restarts the speed estimate instead of averaging over it."""
 
@@ -66,6 +67,7 @@ class GatewayCore:
     """Conversion layer and speed loop of the real robot."""
 
     settings: GatewayTable
+    rover: RobotDescription
     controller: SpeedController = field(init=False)
     last_odometry: Odometry | None = None
     wheel_speeds: tuple[float, float] = (0.0, 0.0)
@@ -78,10 +80,8 @@ class GatewayCore:
     counters: dict[str, int] = field(default_factory=lambda: {"odometry_gaps": 0, "board_clock_steps": 0})
 
     def __post_init__(self) -> None:
-        drive = self.settings.drive
-        plant = PlantParams(drive.nominal_h, drive.nominal_a)
-        mrac = MracParams.for_plant(plant, gamma=drive.gamma, u_max_v=drive.max_voltage_v)
-        limits = ExecutiveParams(watchdog_timeout_s=drive.watchdog_timeout_s)
+        mrac = MracParams.for_drive(self.rover.drive)
+        limits = ExecutiveParams(watchdog_timeout_s=self.settings.drive.watchdog_timeout_s)
         self.controller = SpeedController.create(limits, mrac, mrac)
         self.rotation = rotation_rpy(*self.settings.imu.mount_rpy_rad)
 
@@ -133,7 +133,7 @@ class GatewayCore:
         dt = ((b[0] - a[0]) & 0xFFFFFFFF) / US_PER_S
         if not 0.0 < dt <= MAX_PERIOD_S:
             return None
-        per_tick = 2 * math.pi / self.settings.drive.encoder_ticks_per_rev
+        per_tick = 2 * math.pi / self.rover.drive.encoder_ticks_per_rev
         return ((b[1] - a[1]) * per_tick / dt, (b[2] - a[2]) * per_tick / dt), dt
 
     def _wheels(self, now_ns: int, frame: Odometry) -> WheelOdometry | None:
@@ -162,7 +162,7 @@ class GatewayCore:
 
     def sonar(self, now_ns: int, frame: Sonar) -> SonarScan:
         """The scan message for one sonar frame (``ValueError`` if the count does not match the settings)."""
-        params = self.settings.sonar
+        params = self.rover.sonar
         if len(frame.ranges_mm) != len(params.angles_rad):
             raise ValueError(f"the sensor board reports {len(frame.ranges_mm)} rangers; settings name "
                              f"{len(params.angles_rad)}")  # fmt: skip
@@ -173,7 +173,7 @@ class GatewayCore:
         return SonarScan(
             header=Header(stamp_ns=now_ns, frame_id=FRAME_BASE),
             ranges_m=ranges,
-            angles_rad=list(params.angles_rad),
+            angles_rad=params.angles_rad,
             min_range_m=params.min_range_m,
             max_range_m=params.max_range_m,
             beam_width_rad=params.beam_width_rad,

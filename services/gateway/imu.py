@@ -14,7 +14,7 @@ import threading
 from collections.abc import Callable
 from typing import Protocol
 
-from services.gateway.protocol import ImuSample
+from services.executive.protocol import ImuSample
 
 Deliver = Callable[[ImuSample], None]
 

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import serial
 
 from services.common.codec import Counters
-from services.gateway.protocol import (
+from services.executive.protocol import (
     PROTOCOL_VERSION,
     FrameDecoder,
     Heartbeat,

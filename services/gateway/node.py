@@ -18,12 +18,7 @@ from schemas import keys
 from schemas.messages import CameraFrameHeader, EStop, FsmState, WheelSpeedCommand
 from services.common.node import Node
 from services.common.service import Flag, service_main
-from services.gateway.camera import CameraReader
-from services.gateway.core import GatewayCore
-from services.gateway.imu import SensorBoardImu
-from services.gateway.link import LinkParams, SerialLink
-from services.gateway.nmea import GpsReader, NmeaParser
-from services.gateway.protocol import (
+from services.executive.protocol import (
     ButtonsState,
     ImuSample,
     LightCommand,
@@ -32,11 +27,16 @@ from services.gateway.protocol import (
     Role,
     Sonar,
 )
+from services.gateway import INTERFACE
+from services.gateway.camera import CameraReader
+from services.gateway.core import GatewayCore
+from services.gateway.imu import SensorBoardImu
+from services.gateway.link import LinkParams, SerialLink
+from services.gateway.nmea import GpsReader, NmeaParser
 from services.gateway.settings import GatewaySettings
 
 NAME = "gateway"
 log = logging.getLogger(__name__)
-PUBLISHED = (keys.GPS, keys.IMU, keys.WHEELS, keys.SONAR, keys.BUMPER, keys.BUTTONS, keys.CAMERA)
 LIGHT_REFRESH_S = 1.0
 """The light pattern is sent again this often (a rebooted board forgets it)."""
 
@@ -47,9 +47,9 @@ class Gateway:
     def __init__(self, node: Node, settings: GatewaySettings) -> None:
         table = settings.gateway
         self.node, self.table = node, table
-        self.core = GatewayCore(table)
+        self.core = GatewayCore(table, settings.rover)
         self.lock = threading.Lock()  # the core is fed from the link threads and Zenoh's
-        self.pub = {spec.template: node.publisher(spec) for spec in PUBLISHED}
+        self.pub = {spec.template: node.publisher(spec) for spec in INTERFACE.topics()}
         ports = table.ports
 
         def link(name: str, port: str, role: Role) -> LinkParams:
@@ -79,7 +79,7 @@ class Gateway:
             ports.reconnect_period_s,
         )
         self.camera = (
-            CameraReader(table.camera, self.publish_frame, node.clock.now_ns, node.counters)
+            CameraReader(table.camera, settings.rover.camera, self.publish_frame, node.clock.now_ns, node.counters)
             if table.use_camera
             else None
         )
@@ -192,4 +192,4 @@ FLAGS = {
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the gateway service."""
-    return service_main(NAME, GatewaySettings, build, argv, description=__doc__ or "", flags=FLAGS)
+    return service_main(NAME, GatewaySettings, build, argv, description=__doc__ or "", flags=FLAGS, interface=INTERFACE)

@@ -28,7 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from schemas.messages import EstimateStatus, FilterKind
-from services.localization.filters import Filter, Geometry, make_filter
+from schemas.robot import Drive
+from services.localization.filters import Filter, make_filter
 from services.localization.model import DIM, GRAVITY_MPS2, Array, Q, R, V, euler_jacobian, triad
 from services.localization.settings import LocalizationTable
 
@@ -72,10 +73,10 @@ class Estimate:
 class Estimator:
     """Feeds one filter (EKF or UKF) from timestamped sensor inputs."""
 
-    def __init__(self, table: LocalizationTable, declination_deg: float = 0.0) -> None:
+    def __init__(self, table: LocalizationTable, drive: Drive, declination_deg: float = 0.0) -> None:
         self.table = table
         self.noise = table.noise
-        self.geometry = Geometry(table.wheel_radius_m, table.half_track_m)
+        self.geometry = drive
         self.declination_rad = math.radians(declination_deg)
         self.kind = table.filter
         self.filter: Filter | None = None

@@ -16,22 +16,14 @@ F P F', which keeps it so.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 from schemas.messages import FilterKind
+from schemas.robot import Drive
 from services.localization.model import DIM, Array, predict_one, process, process_batch
-
-
-@dataclass(frozen=True)
-class Geometry:
-    """Wheel radius r and half-track b of Eq. 5c."""
-
-    wheel_radius_m: float
-    half_track_m: float
 
 
 class Filter(Protocol):
@@ -99,7 +91,7 @@ class Ekf:
 
     kind = FilterKind.EKF
 
-    def __init__(self, x: Array, P: Array, geometry: Geometry) -> None:
+    def __init__(self, x: Array, P: Array, geometry: Drive) -> None:
         self.geometry = geometry
         self.x, self.P = x.astype(float).copy(), P.astype(float).copy()
         self.corrections = 0
@@ -255,7 +247,7 @@ class Ukf:
 
     kind = FilterKind.UKF
 
-    def __init__(self, x: Array, P: Array, geometry: Geometry) -> None:
+    def __init__(self, x: Array, P: Array, geometry: Drive) -> None:
         self.geometry = geometry
         points = _VectorisedSigmaPoints(DIM, alpha=1.0, beta=2.0, kappa=0.0)
         self.kf = _VectorisedUkf(
@@ -293,6 +285,6 @@ class Ukf:
         return d2
 
 
-def make_filter(kind: FilterKind, x: Array, P: Array, geometry: Geometry) -> Filter:
+def make_filter(kind: FilterKind, x: Array, P: Array, geometry: Drive) -> Filter:
     """An EKF or a UKF started at (x, P)."""
     return Ekf(x, P, geometry) if kind is FilterKind.EKF else Ukf(x, P, geometry)

@@ -21,6 +21,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from services.common import kinematics
+
 Array = NDArray[np.float64]
 
 Q, R, V = slice(0, 4), slice(4, 7), slice(7, 10)
@@ -41,9 +43,9 @@ def quaternion_step(w: Array, dt: float) -> Array:
 
 
 def yaw_of(q: Array) -> float:
-    """Heading, rad, counter-clockwise from east, of a body-to-ENU quaternion."""
+    """Heading, rad, counter-clockwise from east, of a body-to-ENU quaternion (an array w, x, y, z)."""
     w, x, y, z = q
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return kinematics.yaw_of(w, x, y, z)
 
 
 def yaw_gradient(q: Array) -> Array:

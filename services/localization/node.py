@@ -24,10 +24,12 @@ from schemas.base import Quaternion, Vector3
 from schemas.catalog import SelectFilter, SetOrigin
 from schemas.files import GeoPoint
 from schemas.messages import GpsFix, PoseWithCovariance
+from schemas.robot import Drive
 from services.common.errors import ActionError, StartupError
 from services.common.geomap import GeoMap, LocalTangent, load_course, load_map
 from services.common.node import Node
 from services.common.service import Flag, service_main
+from services.localization import INTERFACE
 from services.localization.estimator import Estimator
 from services.localization.model import V
 from services.localization.settings import LocalizationSettings, LocalizationTable
@@ -40,13 +42,13 @@ MAX_QUEUE = 2000
 class Localization:
     """Owns the estimator, the origin and the map; turns messages into filter inputs."""
 
-    def __init__(self, node: Node, table: LocalizationTable) -> None:
+    def __init__(self, node: Node, table: LocalizationTable, drive: Drive) -> None:
         self.node, self.table = node, table
         origin, geomap, declination = self._configured(table)
         self.origin: GeoPoint | None = origin
         self.tangent = LocalTangent.at(origin) if origin else None
         self.geomap: GeoMap | None = geomap
-        self.estimator = Estimator(table, declination)
+        self.estimator = Estimator(table, drive, declination)
         self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue(maxsize=MAX_QUEUE)
         self.lock = threading.Lock()
         self.last_fix: GpsFix | None = None
@@ -205,7 +207,7 @@ class Localization:
 def build(node: Node, settings: LocalizationSettings) -> None:
     """Declare the localization service on ``node``."""
     table = settings.localization
-    service = Localization(node, table)
+    service = Localization(node, table, settings.rover.drive)
     node.subscribe(keys.IMU, lambda m: service.enqueue("imu", m), in_order=True)
     node.subscribe(keys.WHEELS, lambda m: service.enqueue("wheels", m), in_order=True)
     node.subscribe(keys.GPS, lambda m: service.enqueue("gps", m), in_order=True)
@@ -228,4 +230,6 @@ FLAGS = {
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the localization service."""
-    return service_main(NAME, LocalizationSettings, build, argv, description=__doc__ or "", flags=FLAGS)
+    return service_main(
+        NAME, LocalizationSettings, build, argv, description=__doc__ or "", flags=FLAGS, interface=INTERFACE
+    )

@@ -55,8 +55,6 @@ class LocalizationTable(Section):
     origin: GeoPoint | None = Field(default=None, description="ENU origin (otherwise the course's, or set_origin).")
     map: Path | None = Field(default=None, description="Map georeference: set_origin checks the robot is inside.")
     magnetic_declination_deg: float | None = Field(default=None, ge=-180.0, le=180.0, description="East positive.")
-    wheel_radius_m: float = Field(default=0.10, gt=0.0, le=1.0)
-    half_track_m: float = Field(default=0.25, gt=0.0, le=2.0)
     publish_hz: float = Field(default=50.0, gt=0.0, le=500.0)
     attitude_hz: float = Field(default=20.0, gt=0.0, le=1000.0, description="TRIAD corrections per second.")
     max_step_s: float = Field(default=0.05, gt=0.0, le=1.0, description="Longest single prediction step.")

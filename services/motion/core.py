@@ -31,6 +31,8 @@ from collections import deque
 from dataclasses import dataclass, field
 from enum import StrEnum
 
+from schemas.robot import Drive
+from services.common.kinematics import wheel_speeds
 from services.motion.laws import (
     Gains,
     approach_law,
@@ -41,7 +43,6 @@ from services.motion.laws import (
     saturate,
     tracking_error,
     tracking_law,
-    wheel_speeds,
     wrap,
 )
 from services.motion.settings import MotionTable
@@ -184,8 +185,8 @@ class SonarHealth:
 class MotionCore:
     """The module's state: route, virtual robot, DVZ, approach, back-up, and the checks around them."""
 
-    def __init__(self, table: MotionTable) -> None:
-        self.table = table
+    def __init__(self, table: MotionTable, drive: Drive) -> None:
+        self.table, self.drive = table, drive
         t = table.tracking
         self.gains = Gains(t.k1, t.k2, t.k3)
         self.mode = Mode.IDLE
@@ -330,7 +331,9 @@ class MotionCore:
         self._stall_check(now_s, pose, v)
         limit = self.table.max_omega_rps
         omega = max(-limit, min(limit, omega))
-        left, right = wheel_speeds(v, omega, self.table.wheel_radius_m, self.table.half_track_m)  # Eq. 23
+        left, right = wheel_speeds(
+            v, omega, wheel_radius_m=self.drive.wheel_radius_m, half_track_m=self.drive.half_track_m
+        )
         left, right = saturate(left, right, self.table.max_wheel_rps)
         self.last_v, self.last_omega = v, omega
         return Output(left, right, v, omega, events)

@@ -79,13 +79,6 @@ def approach_law(distance_m: float, bearing_rad: float, k_d: float, k_psi: float
     return k_d * distance_m, k_psi * bearing_rad
 
 
-def wheel_speeds(v: float, omega: float, wheel_radius_m: float, half_track_m: float) -> tuple[float, float]:
-    """Eq. 23: (left, right) wheel speeds, rad/s, for (v, omega)."""
-    right = (v + half_track_m * omega) / wheel_radius_m
-    left = (v - half_track_m * omega) / wheel_radius_m
-    return left, right
-
-
 def saturate(left: float, right: float, limit: float) -> tuple[float, float]:
     """Scale both wheels down together so neither exceeds ``limit``: the path's curvature is kept."""
     peak = max(abs(left), abs(right))

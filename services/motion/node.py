@@ -21,9 +21,12 @@ from pydantic import JsonValue
 from schemas import keys
 from schemas.catalog import BackUp, SetSpeed, Speed
 from schemas.messages import Bumper, EStop, PoseWithCovariance, Route, SonarScan, TargetTrack, WheelSpeedCommand
+from schemas.robot import RobotDescription
 from services.common.errors import ActionError, ActionFailed, ActionUnavailable
+from services.common.kinematics import yaw_of
 from services.common.node import Node
 from services.common.service import service_main
+from services.motion import INTERFACE
 from services.motion.core import Mode, MotionCore, Pose
 from services.motion.settings import MotionSettings, MotionTable
 
@@ -33,17 +36,12 @@ REPORT_RADIUS_M = 0.15
 log = logging.getLogger(__name__)
 
 
-def yaw_of(message: PoseWithCovariance) -> float:
-    q = message.orientation
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-
-
 class Motion:
     """Feeds the core from Zenoh, runs it on the node's timer, publishes setpoints and conditions."""
 
-    def __init__(self, node: Node, table: MotionTable) -> None:
-        self.node, self.table = node, table
-        self.core = MotionCore(table)
+    def __init__(self, node: Node, table: MotionTable, rover: RobotDescription) -> None:
+        self.node, self.table, self.camera = node, table, rover.camera
+        self.core = MotionCore(table, rover.drive)
         self.lock = threading.Lock()
         self.pose: Pose | None = None
         self.pose_at = -math.inf
@@ -66,7 +64,8 @@ class Motion:
     def on_pose(self, message: PoseWithCovariance) -> None:
         p = message.position_m
         with self.lock:
-            self.pose = (p.x, p.y, yaw_of(message))
+            q = message.orientation
+            self.pose = (p.x, p.y, yaw_of(q.w, q.x, q.y, q.z))
             self.pose_at = self.now_s()
 
     def on_sonar(self, message: SonarScan) -> None:
@@ -100,7 +99,7 @@ class Motion:
         if not self.core.route or self.pose is None or not message.visible:
             return True
         x, y, yaw = self.pose
-        ahead = message.x_m + self.table.camera_offset_m
+        ahead = message.x_m + self.camera.forward_m
         cone = (x + ahead * math.cos(yaw) - message.y_m * math.sin(yaw),
                 y + ahead * math.sin(yaw) + message.y_m * math.cos(yaw))  # fmt: skip
         return math.dist(cone, self.core.route[-1]) <= self.table.goal_match_m
@@ -274,14 +273,14 @@ class Motion:
 
 def build(node: Node, settings: MotionSettings) -> None:
     """Declare the motion service on ``node``."""
-    motion = Motion(node, settings.motion)
+    motion = Motion(node, settings.motion, settings.rover)
     node.subscribe(keys.POSE, motion.on_pose, in_order=True)
     node.subscribe(keys.SONAR, motion.on_sonar, in_order=True)
     node.subscribe(keys.TARGET, motion.on_target)
     node.subscribe(keys.BUMPER, motion.on_bumper)
     node.subscribe(keys.ROUTE, motion.on_route)
     node.subscribe(keys.ESTOP, motion.on_estop)
-    node.watch(keys.ALIVE.key(robot=node.robot, service="orchestrator"), motion.on_orchestrator)
+    node.watch(keys.ALIVE, motion.on_orchestrator, service="orchestrator")
     node.serve("follow_route", motion.follow_route)
     node.serve("stop", motion.stop)
     node.serve("approach_target", motion.approach_target)
@@ -297,4 +296,4 @@ def build(node: Node, settings: MotionSettings) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the motion service."""
-    return service_main(NAME, MotionSettings, build, argv, description=__doc__ or "")
+    return service_main(NAME, MotionSettings, build, argv, description=__doc__ or "", interface=INTERFACE)

@@ -74,8 +74,6 @@ class Approach(Section):
 class MotionTable(Section):
     """Geometry, limits, rates and the layers' tables."""
 
-    wheel_radius_m: float = Field(default=0.10, gt=0.0, le=1.0)
-    half_track_m: float = Field(default=0.25, gt=0.0, le=2.0)
     max_wheel_rps: float = Field(default=30.0, gt=0.0, le=200.0, description="Wheel-speed limit, rad/s.")
     max_omega_rps: float = Field(default=1.5, gt=0.0, description="Turn-rate limit, rad/s.")
     rate_hz: float = Field(default=20.0, ge=20.0, le=200.0, description="Wheel-speed setpoints per second.")
@@ -84,7 +82,6 @@ class MotionTable(Section):
     stall_window_s: float = Field(default=3.0, gt=0.0, description="Commanding motion this long without progress.")
     stall_progress_m: float = Field(default=0.25, gt=0.0, description="... and moving less than this: stalled.")
     back_up_timeout_s: float = Field(default=15.0, gt=0.0)
-    camera_offset_m: float = Field(default=0.35, ge=0.0, description="Camera ahead of the robot's centre, m.")
     goal_match_m: float = Field(
         default=4.0, gt=0.0, description="A tracked cone this near the route's end is the target (GPS and map error)."
     )

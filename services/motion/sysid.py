@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from schemas.files import FileError
-from services.executive.mrac import PlantParams
+from services.common.kinematics import PlantParams
 
 
 @dataclass(frozen=True)

@@ -29,6 +29,7 @@ from services.common.client import ServiceClient
 from services.common.errors import ActionError, ActionFailed, ActionUnavailable, StartupError
 from services.common.node import Node
 from services.common.service import Flag, service_main
+from services.orchestrator import INTERFACE
 from services.orchestrator.builtins import SAFE_STOP
 from services.orchestrator.checker import FsmSpec, Library, check
 from services.orchestrator.fsmfile import FsmFileError, read
@@ -355,7 +356,7 @@ def build(node: Node, settings: OrchestratorSettings) -> None:
     for service in sorted(spec.services):
         node.subscribe(keys.CONDITION, _forward(orchestrator, service), service=service)
     orchestrator.alive |= set(spec.services)
-    node.session.liveliness().declare_subscriber(keys.ALIVE.pattern(robot=node.robot), orchestrator.on_liveliness)
+    node.watch(keys.ALIVE, orchestrator.on_liveliness)
     node.every(1.0, lambda _now: orchestrator.publish_state(), name="state")
     node.every(table.tick_period_s, orchestrator.tick, name="tick")
     node.idle_when(orchestrator.idle)
@@ -396,4 +397,6 @@ FLAGS = {"--fsm": Flag("orchestrator.fsm", str, "FSM description file (default f
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the orchestrator service."""
-    return service_main(NAME, OrchestratorSettings, build, argv, description=__doc__ or "", flags=FLAGS)
+    return service_main(
+        NAME, OrchestratorSettings, build, argv, description=__doc__ or "", flags=FLAGS, interface=INTERFACE
+    )

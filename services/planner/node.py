@@ -26,10 +26,13 @@ from schemas.base import Point2
 from schemas.catalog import AddObstacle, PlanRoute, SetMap
 from schemas.files import GeoPoint, Mission, load_mission
 from schemas.messages import PoseWithCovariance, Route, Segment, SonarScan
+from schemas.robot import RobotDescription
 from services.common.errors import ActionError, StartupError
 from services.common.geomap import GeoMap, geodetic_to_enu, load_course, load_map
+from services.common.kinematics import yaw_of
 from services.common.node import Node
 from services.common.service import Flag, service_main
+from services.planner import INTERFACE
 from services.planner.order import Order, Target, best_order
 from services.planner.planning import Plan, PlanFailure, Point, plan, plan_local
 from services.planner.settings import PlannerSettings, PlannerTable, costmap_for
@@ -84,10 +87,10 @@ def load_world(table: PlannerTable) -> tuple[GeoPoint, GeoMap, Mission | None]:
 class Planner:
     """Owns the cost map, the mission and the current goal."""
 
-    def __init__(self, node: Node, table: PlannerTable) -> None:
-        self.node, self.table = node, table
+    def __init__(self, node: Node, table: PlannerTable, rover: RobotDescription) -> None:
+        self.node, self.table, self.rover = node, table, rover
         self.origin, geomap, mission = load_world(table)
-        self.costmap = costmap_for(table, geomap)
+        self.costmap = costmap_for(table, rover.body, geomap)
         self.mission = Progress(self._targets(mission)) if mission else Progress([])
         self.pose: PoseWithCovariance | None = None
         self.goal: tuple[str | None, Point] | None = None
@@ -113,11 +116,12 @@ class Planner:
         if self.pose is None:
             return
         p = self.pose
-        yaw = p.orientation.yaw_rad()
+        q = p.orientation
+        yaw = yaw_of(q.w, q.x, q.y, q.z)
         cones = [t.position for t in self.mission.targets]
         with self.lock:
             self.costmap.layer.scan((p.position_m.x, p.position_m.y, yaw), scan.ranges_m, scan.angles_rad,
-                                    scan.max_range_m, self.now_s(), offset_m=self.table.sonar_offset_m,
+                                    scan.max_range_m, self.now_s(), offset_m=self.rover.sonar.ring_radius_m,
                                     ignore=cones, ignore_m=CONE_CLEARANCE_M)  # fmt: skip
 
     def _berth(self) -> None:
@@ -283,14 +287,14 @@ class Planner:
     def set_map(self, params: SetMap) -> dict[str, JsonValue]:
         with self.lock:
             geomap = load_map(Path(params.path), self.origin)
-            self.costmap = costmap_for(self.table, geomap)
+            self.costmap = costmap_for(self.table, self.rover.body, geomap)
             self.mission.order = None
             return {"rows": geomap.shape[0], "cols": geomap.shape[1], "metres_per_pixel": geomap.metres_per_pixel}
 
 
 def build(node: Node, settings: PlannerSettings) -> None:
     """Declare the planner service on ``node``."""
-    planner = Planner(node, settings.planner)
+    planner = Planner(node, settings.planner, settings.rover)
 
     def on_pose(message: PoseWithCovariance) -> None:
         planner.pose = message
@@ -318,4 +322,4 @@ FLAGS = {
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the planner service."""
-    return service_main(NAME, PlannerSettings, build, argv, description=__doc__ or "", flags=FLAGS)
+    return service_main(NAME, PlannerSettings, build, argv, description=__doc__ or "", flags=FLAGS, interface=INTERFACE)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from schemas.robot import Body
 from services.common.geomap import geodetic_to_enu, load_course
 from services.planner.draw import render, write
 from services.planner.order import Order, Target, best_order
@@ -20,10 +21,10 @@ class OfflinePlan:
     legs: list[tuple[str, Plan]]
 
 
-def plan_course(course_path: Path, table: PlannerTable, output: Path | None) -> OfflinePlan:
+def plan_course(course_path: Path, table: PlannerTable, body: Body, output: Path | None) -> OfflinePlan:
     """Order the cones from the course's start, plan each leg with its tree, and draw it all to ``output``."""
     course, geomap = load_course(course_path)
-    costmap = costmap_for(table, geomap)
+    costmap = costmap_for(table, body, geomap)
     targets = []
     for cone in course.mission.cones:
         x, y = geodetic_to_enu(cone.position.latitude_deg, cone.position.longitude_deg, course.origin)

@@ -7,6 +7,7 @@ from pathlib import Path
 from pydantic import Field
 
 from schemas.files import GeoPoint
+from schemas.robot import Body
 from services.common.geomap import GeoMap
 from services.common.settings import CommonSettings, Section
 from services.planner.costmap import Clearance, CostMap
@@ -20,9 +21,6 @@ class PlannerTable(Section):
     map: Path | None = Field(default=None, description="Map georeference (overrides the course's).")
     mission: Path | None = Field(default=None, description="Mission file (cones), when there is no course.")
     origin: GeoPoint | None = Field(default=None, description="ENU origin, when there is no course.")
-    robot_radius_m: float = Field(
-        default=0.45, gt=0.0, le=5.0, description="Half the rover's diagonal, m: the hard footprint."
-    )
     margin_m: float = Field(
         default=0.55,
         ge=0.0,
@@ -54,9 +52,6 @@ class PlannerTable(Section):
         le=3600.0,
         description="Marks seen this recently may close a passage the map has open; older ones may not, s.",
     )
-    sonar_offset_m: float = Field(
-        default=0.3, ge=0.0, le=3.0, description="The rangers sit this far out from the centre on their bearing, m."
-    )
     start_tolerance_m: float = Field(
         default=3.0, ge=0.0, le=20.0, description="The robot's pose may move this far out of an obstacle to plan."
     )
@@ -80,13 +75,14 @@ class PlannerTable(Section):
     seed: int | None = Field(default=None, description="OMPL seed (once per process), for reproducible plans.")
 
 
-def costmap_for(table: PlannerTable, geomap: GeoMap) -> CostMap:
-    """The cost map the table's planner plans on: the footprint hard and the clearance soft for ``astar``;
+def costmap_for(table: PlannerTable, body: Body, geomap: GeoMap) -> CostMap:
+    """The cost map the table's planner plans on: the body's footprint hard and the clearance soft for ``astar``;
     footprint plus ``margin_m`` hard for the OMPL planners (the paper's configuration space)."""
+    footprint = body.footprint_radius_m
     if table.planner == GRID:
         clearance = Clearance(table.clearance_weight, table.clearance_scaling_per_m, table.clearance_reach_m)
-        return CostMap(geomap, table.robot_radius_m, clearance, lifetime_s=table.obstacle_lifetime_s)
-    return CostMap(geomap, table.robot_radius_m + table.margin_m, lifetime_s=table.obstacle_lifetime_s)
+        return CostMap(geomap, footprint, clearance, lifetime_s=table.obstacle_lifetime_s)
+    return CostMap(geomap, footprint + table.margin_m, lifetime_s=table.obstacle_lifetime_s)
 
 
 class PlannerSettings(CommonSettings):

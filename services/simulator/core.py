@@ -23,20 +23,21 @@ from typing import Any
 import numpy as np
 
 from schemas import keys
-from schemas.base import Header, Vector3
+from schemas.base import FRAME_BASE, Header, Vector3
 from schemas.files import Course
 from schemas.keys import KeySpec
-from schemas.messages import Bumper, Buttons, Clock, GroundTruth
+from schemas.messages import Bumper, Buttons, Clock, GroundTruth, SonarScan
+from schemas.robot import RobotDescription
 from services.common.geomap import GeoMap
+from services.common.kinematics import NS_PER_S, PlantParams, body_velocity
 from services.executive.controller import ExecutiveParams, SpeedController
-from services.executive.mrac import MracParams, PlantParams, body_velocity
+from services.executive.mrac import MracParams
 from services.simulator.camera import Camera
 from services.simulator.referee import Referee
-from services.simulator.sensors import EncoderModel, GpsModel, ImuModel, sonar_layout, sonar_scan
+from services.simulator.sensors import EncoderModel, GpsModel, ImuModel
 from services.simulator.settings import SimulatorTable
 from services.simulator.world import World
 
-NS_PER_S = 1_000_000_000
 BUTTON_HOLD_S = 0.5
 """A pressed button reads pressed for this long."""
 
@@ -53,22 +54,28 @@ class Output:
 class Simulation:
     """One simulated run of a course."""
 
-    def __init__(self, settings: SimulatorTable, course: Course, geomap: GeoMap, *, camera: bool | None = None) -> None:
-        self.settings, self.course = settings, course
-        robot = settings.robot
+    def __init__(
+        self,
+        settings: SimulatorTable,
+        rover: RobotDescription,
+        course: Course,
+        geomap: GeoMap,
+        *,
+        camera: bool | None = None,
+    ) -> None:
+        self.settings, self.rover, self.course = settings, rover, course
+        plants = settings.plants
         self.dt = settings.physics_dt_s
         self.step_ns = round(self.dt * NS_PER_S)
         self.t_ns = 0
         self.steps = 0
         seeds = np.random.SeedSequence(settings.seed).spawn(5)
         rng_gps, rng_imu, rng_sonar, rng_camera, _spare = (np.random.default_rng(s) for s in seeds)
-        self.world = World(course, geomap, robot)
-        self.plants = (PlantParams(robot.left.h, robot.left.a), PlantParams(robot.right.h, robot.right.a))
-        nominal = PlantParams(12.0, 4.0)
+        self.world = World(course, geomap, rover)
+        self.plants = (PlantParams(plants.left.h, plants.left.a), PlantParams(plants.right.h, plants.right.a))
+        mrac = MracParams.for_drive(rover.drive)
         self.controller = SpeedController.create(
-            ExecutiveParams(watchdog_timeout_s=settings.watchdog_timeout_s),
-            MracParams.for_plant(nominal, gamma=0.02),
-            MracParams.for_plant(nominal, gamma=0.02),
+            ExecutiveParams(watchdog_timeout_s=settings.watchdog_timeout_s), mrac, mrac
         )
         self.phi = [0.0, 0.0]  # true wheel speeds (left, right), rad/s
         self.voltage = (0.0, 0.0)
@@ -78,9 +85,8 @@ class Simulation:
         self.omega_rps = 0.0
         self.gps = GpsModel(course.noise, course.origin, rng_gps)
         self.imu = ImuModel(course.noise, math.radians(course.magnetic_declination_deg), rng_imu)
-        self.encoders = EncoderModel(robot.encoder_ticks_per_rev)
+        self.encoders = EncoderModel(rover.drive.encoder_ticks_per_rev)
         self.sonar_rng = rng_sonar
-        self.mounts = sonar_layout(robot.length_m, robot.width_m)
         self.referee = Referee(course.mission, settings.knock_speed_mps)
         self.buttons_until = {"start": -1.0, "stop": -1.0}
         self.frozen_jpeg: bytes | None = None
@@ -88,13 +94,13 @@ class Simulation:
         self.camera = (
             Camera(
                 self.world,
-                width_px=robot.camera_width_px,
-                height_px=robot.camera_height_px,
-                fx_px=robot.camera_fx_px,
-                mount_height_m=robot.camera_height_m,
+                width_px=rover.camera.width_px,
+                height_px=rover.camera.height_px,
+                fx_px=rover.camera.fx_px,
+                mount_height_m=rover.camera.height_m,
                 lighting=course.lighting,
                 noise_sigma=course.noise.camera_noise_sigma,
-                jpeg_quality=robot.jpeg_quality,
+                jpeg_quality=settings.jpeg_quality,
                 rng=rng_camera,
             )
             if use_camera
@@ -161,12 +167,12 @@ class Simulation:
             loaded = PlantParams(plant.h, plant.a * friction) if friction != 1.0 else plant
             self.phi[side] = loaded.step(self.phi[side], u, dt)
         self.encoders.integrate(self.phi[0], self.phi[1], dt)
-        robot = self.settings.robot
+        drive = self.rover.drive
         v, omega = body_velocity(
-            self.phi[1] * (1 - slip),
             self.phi[0] * (1 - slip),
-            wheel_radius_m=robot.wheel_radius_m,
-            half_track_m=robot.half_track_m,
+            self.phi[1] * (1 - slip),
+            wheel_radius_m=drive.wheel_radius_m,
+            half_track_m=drive.half_track_m,
         )  # Eq. 2
         accel = (v - self.v_mps) / dt
         contacts = self.world.step(v, omega, dt)
@@ -236,34 +242,35 @@ class Simulation:
         if frozen and self.frozen_jpeg is not None:
             return self.frozen_jpeg
         assert self.camera is not None
-        offset = self.settings.robot.length_m / 2
+        offset = self.rover.camera.forward_m
         pose = (x + offset * math.cos(yaw), y + offset * math.sin(yaw), yaw)
         jpeg = self.camera.encode(self.camera.render(pose, self.omega_rps))
         self.frozen_jpeg = jpeg if frozen else None
         return jpeg
 
     def _sonar(self, t_ns: int, x: float, y: float, yaw: float) -> Any:
-        robot = self.settings.robot
+        sonar = self.rover.sonar
         c, s = math.cos(yaw), math.sin(yaw)
         ranges = []
-        spread = robot.sonar_beam_width_rad / 3
-        for mount in self.mounts:
+        spread = sonar.beam_width_rad / 3
+        for mount in sonar.mounts:
             ox, oy = x + mount.x_m * c - mount.y_m * s, y + mount.x_m * s + mount.y_m * c
             heading = yaw + mount.yaw_rad
-            distance = min(self.world.ray(ox, oy, heading + d, robot.sonar_max_range_m) for d in (-spread, 0, spread))
-            if distance < robot.sonar_max_range_m:
+            distance = min(self.world.ray(ox, oy, heading + d, sonar.max_range_m) for d in (-spread, 0, spread))
+            if distance < sonar.max_range_m:
                 distance += float(self.sonar_rng.normal(0.0, self.course.noise.sonar_sigma_m))
-            ranges.append(min(robot.sonar_max_range_m, max(0.02, distance)))
+            ranges.append(min(sonar.max_range_m, max(sonar.min_range_m, distance)))
         t_s = t_ns / NS_PER_S
         for stuck in self.course.faults.sonar_stuck:
             if stuck.index < len(ranges) and stuck.start_s <= t_s < stuck.start_s + stuck.duration_s:
-                ranges[stuck.index] = min(robot.sonar_max_range_m, stuck.value_m)
-        return sonar_scan(
-            ranges,
-            self.mounts,
-            stamp_ns=t_ns,
-            max_range_m=robot.sonar_max_range_m,
-            beam_width_rad=robot.sonar_beam_width_rad,
+                ranges[stuck.index] = min(sonar.max_range_m, stuck.value_m)
+        return SonarScan(
+            header=Header(stamp_ns=t_ns, frame_id=FRAME_BASE),
+            ranges_m=ranges,
+            angles_rad=sonar.angles_rad,
+            min_range_m=sonar.min_range_m,
+            max_range_m=sonar.max_range_m,
+            beam_width_rad=sonar.beam_width_rad,
         )
 
     def status(self, *, paused: bool) -> dict[str, Any]:

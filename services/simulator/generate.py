@@ -50,9 +50,9 @@ from schemas.files import (
     TerrainPatch,
     degrees_to_ddm,
 )
+from schemas.robot import RobotDescription
 from services.common.geomap import GeoMap, enu_to_geodetic, geodetic_to_enu, load_map
 from services.simulator.courses.make_maps import METRES_PER_PIXEL, MapSpec
-from services.simulator.settings import RobotParams
 
 KINDS = ("campus", "sports", "open", "competition")
 CONE_CLEARANCE_M = 2.0
@@ -73,8 +73,8 @@ class CourseGenerationError(ValueError):
 
 def footprint_m() -> float:
     """Half the rover's diagonal: the clearance every mapped obstacle is grown by, m."""
-    robot = RobotParams()
-    return math.hypot(robot.length_m, robot.width_m) / 2
+    body = RobotDescription().body
+    return math.hypot(body.length_m, body.width_m) / 2
 
 
 # --------------------------------------------------------------------------- sites

@@ -26,6 +26,7 @@ from services.common.geomap import load_course
 from services.common.lockstep import merge_counts, settle
 from services.common.node import FIRST_STEPS, Node
 from services.common.service import Flag, service_main
+from services.simulator import INTERFACE
 from services.simulator.core import Simulation
 from services.simulator.settings import SimulatorSettings
 
@@ -34,18 +35,6 @@ LOCKSTEP_START_S = 1.0
 """In lockstep the simulator presses start itself, at this simulated time unless told another: a run repeats
 only if its start does."""
 log = logging.getLogger(__name__)
-PUBLISHED = (
-    keys.GPS,
-    keys.IMU,
-    keys.WHEELS,
-    keys.SONAR,
-    keys.BUMPER,
-    keys.BUTTONS,
-    keys.CAMERA,
-    keys.SIM_CLOCK,
-    keys.GROUND_TRUTH,
-    keys.REFEREE,
-)
 
 
 class Pace:
@@ -79,7 +68,7 @@ class SimulatorRunner:
     def __init__(self, node: Node, sim: Simulation, speed: float) -> None:
         self.node, self.sim, self.speed = node, sim, speed
         self.inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
-        self.publishers = {spec.template: node.publisher(spec) for spec in PUBLISHED}
+        self.publishers = {spec.template: node.publisher(spec) for spec in INTERFACE.topics()}
         self.paused = threading.Event()
         self.pressed_start = False
         self.acks: dict[str, StepDone] = {}
@@ -205,7 +194,7 @@ def build(node: Node, settings: SimulatorSettings) -> None:
     """Load the course and declare the simulator's keys and actions."""
     table = settings.simulator
     course, geomap = load_course(table.course)
-    sim = Simulation(table, course, geomap)
+    sim = Simulation(table, settings.rover, course, geomap)
     runner = SimulatorRunner(node, sim, table.speed)
     log.info(
         "course %s (%s), seed %d, speed %s",
@@ -251,4 +240,6 @@ FLAGS = {
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the simulator service."""
-    return service_main(NAME, SimulatorSettings, build, argv, description=__doc__ or "", flags=FLAGS)
+    return service_main(
+        NAME, SimulatorSettings, build, argv, description=__doc__ or "", flags=FLAGS, interface=INTERFACE
+    )

@@ -15,7 +15,7 @@ import numpy as np
 
 from schemas.base import FRAME_BASE, Header, Vector3
 from schemas.files import GeoPoint, Noise
-from schemas.messages import FixQuality, GpsFix, Imu, SonarScan, WheelOdometry
+from schemas.messages import FixQuality, GpsFix, Imu, WheelOdometry
 from services.common.geomap import LocalTangent
 
 GRAVITY_MPS2 = 9.80665
@@ -28,32 +28,6 @@ RANDOM_OUTAGE_S = (5.0, 20.0)
 """A random GPS dropout lasts between these many seconds (our choice)."""
 RANDOM_JUMP_S = 4.0
 """A random multipath jump lasts this long (our choice)."""
-
-
-@dataclass(frozen=True)
-class SonarMount:
-    """Where one ranger sits on the body and where it looks (body frame)."""
-
-    x_m: float
-    y_m: float
-    yaw_rad: float
-
-
-def sonar_layout(length_m: float, width_m: float) -> tuple[SonarMount, ...]:
-    """The 11 rangers: a front arc of 7 (-60 to +60 degrees) and two on each side, like the paper's robot."""
-    front = tuple(
-        SonarMount(
-            length_m / 2 * math.cos(math.radians(a)) ** 0.3, width_m / 2 * math.sin(math.radians(a)), math.radians(a)
-        )
-        for a in (-60, -40, -20, 0, 20, 40, 60)
-    )
-    sides = (
-        SonarMount(length_m / 4, width_m / 2, math.pi / 2),
-        SonarMount(-length_m / 4, width_m / 2, math.pi / 2),
-        SonarMount(length_m / 4, -width_m / 2, -math.pi / 2),
-        SonarMount(-length_m / 4, -width_m / 2, -math.pi / 2),
-    )
-    return front + sides
 
 
 @dataclass
@@ -204,17 +178,3 @@ class EncoderModel:
             left_ticks=left,
             right_ticks=right,
         )
-
-
-def sonar_scan(
-    ranges_m: list[float], mounts: tuple[SonarMount, ...], *, stamp_ns: int, max_range_m: float, beam_width_rad: float
-) -> SonarScan:
-    """The scan message for measured ranges."""
-    return SonarScan(
-        header=Header(stamp_ns=stamp_ns, frame_id=FRAME_BASE),
-        ranges_m=ranges_m,
-        angles_rad=[m.yaw_rad for m in mounts],
-        min_range_m=0.02,
-        max_range_m=max_range_m,
-        beam_width_rad=beam_width_rad,
-    )

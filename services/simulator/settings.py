@@ -20,24 +20,12 @@ class SideParams(Section):
     a: float = Field(default=4.0, gt=0.0, le=1000.0, description="Pole of Eq. 14, 1/s.")
 
 
-class RobotParams(Section):
-    """The simulated rover: a six-wheel skid-steer reduced to two wheels (Eqs. 1-2)."""
+class Plants(Section):
+    """The true plant of each side, which the robot description's nominal Eq. 14 plant only approximates
+    (the MRAC has something to adapt to). The rover's body, drive, camera and sonar are ``[rover]``'s."""
 
-    wheel_radius_m: float = Field(default=0.10, gt=0.01, le=1.0, description="Wheel radius r, m.")
-    half_track_m: float = Field(default=0.25, gt=0.05, le=2.0, description="Half the wheel track b, m.")
-    length_m: float = Field(default=0.70, gt=0.1, le=3.0, description="Body length, m.")
-    width_m: float = Field(default=0.55, gt=0.1, le=3.0, description="Body width, m.")
-    mass_kg: float = Field(default=22.0, gt=1.0, le=200.0, description="Mass (a 50 lb-class rover), kg.")
     left: SideParams = Field(default_factory=lambda: SideParams(h=11.5, a=4.1))
     right: SideParams = Field(default_factory=lambda: SideParams(h=12.4, a=3.9))
-    encoder_ticks_per_rev: int = Field(default=2048, ge=16, le=1_000_000)
-    sonar_max_range_m: float = Field(default=6.0, gt=0.5, le=20.0)
-    sonar_beam_width_rad: float = Field(default=0.5, gt=0.01, lt=3.0)
-    camera_fx_px: float = Field(default=520.0, gt=50.0, description="Focal length, pixels (about 63 deg FOV).")
-    camera_height_m: float = Field(default=0.45, gt=0.05, le=3.0)
-    camera_width_px: int = Field(default=640, ge=160, le=1920)
-    camera_height_px: int = Field(default=480, ge=120, le=1080)
-    jpeg_quality: int = Field(default=80, ge=10, le=100)
 
 
 class Rates(Section):
@@ -81,7 +69,8 @@ class SimulatorTable(Section):
     press_start_at_s: float | None = Field(
         default=None, ge=0.0, le=3600.0, description="Press start at this simulated time (in lockstep: 1 s when unset)."
     )
-    robot: RobotParams = Field(default_factory=RobotParams)
+    plants: Plants = Field(default_factory=Plants)
+    jpeg_quality: int = Field(default=80, ge=10, le=100, description="Camera frames' JPEG quality.")
     rates: Rates = Field(default_factory=Rates)
 
     @model_validator(mode="after")

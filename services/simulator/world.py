@@ -18,8 +18,8 @@ import numpy as np
 import pymunk
 
 from schemas.files import CircleObstacle, Cone, Course, PolygonObstacle, TerrainPatch
+from schemas.robot import RobotDescription
 from services.common.geomap import GeoMap, geodetic_to_enu
-from services.simulator.settings import RobotParams
 
 ROBOT, WALL, OBSTACLE, CONE = 1, 2, 3, 4
 CONE_RADIUS_M = 0.15
@@ -89,8 +89,9 @@ def _polygon_contains(vertices: list[tuple[float, float]], x: float, y: float) -
 class World:
     """pymunk space with the course and the rover."""
 
-    def __init__(self, course: Course, geomap: GeoMap, robot: RobotParams) -> None:
-        self.course, self.geomap, self.params = course, geomap, robot
+    def __init__(self, course: Course, geomap: GeoMap, rover: RobotDescription) -> None:
+        self.course, self.geomap = course, geomap
+        body, bumper = rover.body, rover.bumper
         self.space = pymunk.Space()
         self.space.iterations = 10
         self.contacts = Contacts()
@@ -114,22 +115,15 @@ class World:
             self.cones.append(ConeBody(cone, x, y, shape))
         self._names.update({id(c.shape): c.cone.name for c in self.cones})
         self.terrain: list[TerrainPatch] = list(course.terrain)
-        moment = pymunk.moment_for_box(robot.mass_kg, (robot.length_m, robot.width_m))
-        self.body = pymunk.Body(robot.mass_kg, moment)
+        moment = pymunk.moment_for_box(body.mass_kg, (body.length_m, body.width_m))
+        self.body = pymunk.Body(body.mass_kg, moment)
         self.body.position = (course.start.x_m, course.start.y_m)
         self.body.angle = course.start.yaw_rad
-        self.hull = pymunk.Poly.create_box(self.body, (robot.length_m, robot.width_m), radius=0.01)
+        self.hull = pymunk.Poly.create_box(self.body, (body.length_m, body.width_m), radius=0.01)
         self.hull.collision_type, self.hull.friction = ROBOT, 0.6
-        half = robot.length_m / 2
-        self.bar = pymunk.Poly(
-            self.body,
-            [
-                (half - 0.02, -robot.width_m / 2),
-                (half + 0.04, -robot.width_m / 2),
-                (half + 0.04, robot.width_m / 2),
-                (half - 0.02, robot.width_m / 2),
-            ],
-        )
+        half, side = body.length_m / 2, body.width_m / 2
+        inner, outer = half - bumper.inset_m, half + bumper.reach_m
+        self.bar = pymunk.Poly(self.body, [(inner, -side), (outer, -side), (outer, side), (inner, side)])
         self.bar.sensor = True
         # the contact bar is part of the rover: what it touches, the rover touched (a cone pressed by the bar
         # is touched even if the hull stops a few centimetres short of it)
@@ -140,11 +134,15 @@ class World:
         # an obstacle stops the rover instead of being driven through.
         self.control = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
         self.control.position = self.body.position
-        traction_n = TRACTION_G * robot.mass_kg * 9.81
+        traction_n = TRACTION_G * body.mass_kg * 9.81
         self.pivot = pymunk.PivotJoint(self.control, self.body, (0, 0), (0, 0))
         self.pivot.max_bias, self.pivot.max_force = 0.0, traction_n
         self.gear = pymunk.GearJoint(self.control, self.body, 0.0, 1.0)
-        self.gear.error_bias, self.gear.max_bias, self.gear.max_force = 0.0, 0.0, traction_n * robot.half_track_m * 4
+        self.gear.error_bias, self.gear.max_bias, self.gear.max_force = (
+            0.0,
+            0.0,
+            traction_n * rover.drive.half_track_m * 4,
+        )
         self.space.add(self.control, self.pivot, self.gear)
         self._robot_filter = pymunk.ShapeFilter(group=1)
         self.hull.filter = self.bar.filter = self._robot_filter

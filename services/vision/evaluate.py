@@ -32,6 +32,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from schemas.robot import CameraMount
 from services.vision.detector import Camera, Detection, Detector
 from services.vision.labels import LabelledCone, LabelledImage, LabelledSet
 from services.vision.tracker import Tracker
@@ -175,8 +176,11 @@ def score(image: LabelledImage, found: list[Detection], figures: list[Figures], 
 def evaluate(
     labelled: LabelledSet, detect: DetectFn | Detector, *, default_camera: Callable[[LabelledImage], Camera],
     track: bool = False, progress: Callable[[int, int], None] | None = None,
+    camera_forward_m: float = CameraMount().forward_m,
 ) -> Report:  # fmt: skip
-    """Run ``detect`` over the set (or the tracker with ``detect``'s detector, ``track``) and score it."""
+    """Run ``detect`` over the set (or the tracker with ``detect``'s detector, ``track``) and score it.
+
+    The tracker runs as on a still robot (no odometry), its camera ``camera_forward_m`` ahead of the body."""
     conditions: dict[str, Figures] = {c: Figures() for c in labelled.conditions()}
     overall = Figures()
     mistakes: list[Mistake] = []
@@ -195,7 +199,7 @@ def evaluate(
         if track:
             assert isinstance(detect, Detector)
             if tracker is None or image.sequence is None or image.sequence != sequence:
-                tracker = Tracker(detect.table.tracking, detect.table.shape)
+                tracker = Tracker(detect.table.tracking, detect.table.shape, camera_forward_m)
                 sequence = image.sequence
             tracker.predict(FRAME_PERIOD_S, 0.0, 0.0)
             roi = tracker.roi(camera) if tracker.tracking else None

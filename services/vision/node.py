@@ -24,8 +24,11 @@ from pydantic import JsonValue
 from schemas import keys
 from schemas.catalog import Search
 from schemas.messages import Bumper, CameraFrameHeader, TargetTrack, WheelOdometry
+from schemas.robot import RobotDescription
+from services.common.kinematics import body_velocity
 from services.common.node import Frame, Node
 from services.common.service import service_main
+from services.vision import INTERFACE
 from services.vision.calibrate import apply as apply_calibration
 from services.vision.calibrate import read as read_calibration
 from services.vision.detector import Camera, Detector
@@ -41,12 +44,13 @@ FROZEN_FRAMES = 2
 class Vision:
     """Owns the detector and the tracker; runs them on the newest frame."""
 
-    def __init__(self, node: Node, table: VisionTable) -> None:
+    def __init__(self, node: Node, table: VisionTable, rover: RobotDescription) -> None:
         if table.calibration is not None:
             table = apply_calibration(table, read_calibration(table.calibration))
         self.node, self.table = node, table
         self.detector = Detector(table)
-        self.tracker = Tracker(table.tracking, table.shape)
+        self.drive = rover.drive
+        self.tracker = Tracker(table.tracking, table.shape, rover.camera.forward_m)
         self.active = table.search_on_start
         self.cone: str | None = None
         self.pending: Frame | None = None
@@ -74,10 +78,15 @@ class Vision:
         self.wake.set()
 
     def on_wheels(self, message: WheelOdometry) -> None:
-        r, b = self.table.wheel_radius_m, self.table.half_track_m
-        left, right = message.left_angular_velocity_rps * r, message.right_angular_velocity_rps * r
+        drive = self.drive
+        odometry = body_velocity(
+            message.left_angular_velocity_rps,
+            message.right_angular_velocity_rps,
+            wheel_radius_m=drive.wheel_radius_m,
+            half_track_m=drive.half_track_m,
+        )  # Eq. 2
         with self.lock:
-            self.odometry = ((left + right) / 2.0, (right - left) / (2.0 * b))
+            self.odometry = odometry
 
     def on_bumper(self, message: Bumper) -> None:
         was, self.bumper = self.bumper, message.pressed
@@ -208,7 +217,7 @@ class Vision:
 
 def build(node: Node, settings: VisionSettings) -> None:
     """Declare the vision service on ``node``."""
-    vision = Vision(node, settings.vision)
+    vision = Vision(node, settings.vision, settings.rover)
     node.subscribe(keys.CAMERA, vision.on_frame, in_order=True, settle_after=True)
     node.subscribe(keys.WHEELS, vision.on_wheels, in_order=True)
     node.subscribe(keys.BUMPER, vision.on_bumper)
@@ -222,4 +231,4 @@ def build(node: Node, settings: VisionSettings) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the vision service."""
-    return service_main(NAME, VisionSettings, build, argv, description=__doc__ or "")
+    return service_main(NAME, VisionSettings, build, argv, description=__doc__ or "", interface=INTERFACE)

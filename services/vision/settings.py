@@ -103,7 +103,6 @@ class Shape(Section):
 class Tracking(Section):
     """The EKF tracker of Eq. 27."""
 
-    camera_offset_m: float = Field(default=0.35, ge=0.0, description="C: camera ahead of the robot's centre, m.")
     max_distance_m: float = Field(default=15.0, gt=0.0, description="Farther measurements are rejected.")
     gate: float = Field(default=5.991, gt=0.0, description="Mahalanobis gate, chi-square 2 dof 95 %.")
     max_rejections: int = Field(default=5, ge=1, description="Rejections in a row that abandon the track.")
@@ -131,8 +130,6 @@ class VisionTable(Section):
         default=(-0.7233, 1.2737, -0.0287),
         description="The same from a body's width, when only the body was segmented.",
     )
-    wheel_radius_m: float = Field(default=0.10, gt=0.0, le=1.0, description="For the odometry of Eq. 27.")
-    half_track_m: float = Field(default=0.25, gt=0.0, le=2.0)
     search_on_start: bool = Field(default=False, description="Detect from the start, without a search action.")
     contact_window_m: float = Field(default=0.9, gt=0.0, description="Contact is the cone if it is this near.")
 

@@ -75,8 +75,8 @@ class TrackState:
 class Tracker:
     """One cone's EKF track."""
 
-    def __init__(self, table: Tracking, shape: Shape) -> None:
-        self.table, self.shape = table, shape
+    def __init__(self, table: Tracking, shape: Shape, camera_forward_m: float) -> None:
+        self.table, self.shape, self.camera_forward_m = table, shape, camera_forward_m
         self.s: Array | None = None
         self.P = np.eye(4)
         self.rejections = 0
@@ -104,7 +104,7 @@ class Tracker:
         """Propagate by T s with the robot's forward speed v and turn rate w (odometry)."""
         if self.s is None or T <= 0.0:
             return
-        self.s, F = predict_state(self.s, T, v, w, self.table.camera_offset_m)
+        self.s, F = predict_state(self.s, T, v, w, self.camera_forward_m)
         q = self.table.process_accel_mps2**2
         G = np.array([[0.5 * T * T, 0.0], [T, 0.0], [0.0, 0.5 * T * T], [0.0, T]])
         self.P = F @ self.P @ F.T + G @ G.T * q + np.diag([1e-4, 1e-2, 1e-4, 1e-2]) * T

@@ -28,23 +28,24 @@ sys.path.insert(0, str(ROOT))
 
 from schemas.files import GpsOutage  # noqa: E402
 from schemas.messages import FilterKind  # noqa: E402
+from schemas.robot import Drive  # noqa: E402
 from services.localization.estimator import ATTITUDE, POSITION, Estimator  # noqa: E402
-from services.localization.evaluate import evaluate, jumps_every, record  # noqa: E402
-from services.localization.filters import Geometry, make_filter  # noqa: E402
+from services.localization.filters import make_filter  # noqa: E402
 from services.localization.model import DIM, quaternion_from_yaw  # noqa: E402
 from services.localization.settings import LocalizationTable  # noqa: E402
+from services.tools.localization_eval import evaluate, jumps_every, record  # noqa: E402
 
 
 def step_cost_us(kind: FilterKind, index: slice, z: np.ndarray, noise: np.ndarray, repeats: int) -> float:
     """Median of 5 batches: one predict plus one correction, microseconds."""
     table = LocalizationTable()
-    q = Estimator(table)._process_noise(0.01)
+    q = Estimator(table, Drive())._process_noise(0.01)
     x = np.zeros(DIM)
     x[0:4] = quaternion_from_yaw(0.3)
     x[7] = 1.0
     batches = []
     for _ in range(5):
-        f = make_filter(kind, x, np.eye(DIM) * 0.05, Geometry(table.wheel_radius_m, table.half_track_m))
+        f = make_filter(kind, x, np.eye(DIM) * 0.05, Drive())
         gyro = np.array([0.0, 0.0, 0.1])
         start = time.perf_counter()
         for _ in range(repeats):

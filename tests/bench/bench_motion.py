@@ -21,9 +21,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from services.executive.mrac import MracParams, MracWheel, PlantParams  # noqa: E402
-from services.motion.closedloop import run  # noqa: E402
+from schemas.robot import Drive  # noqa: E402
+from services.common.kinematics import PlantParams  # noqa: E402
+from services.executive.mrac import MracParams, MracWheel  # noqa: E402
 from services.simulator.settings import COURSES  # noqa: E402
+from services.tools.closed_loop import run  # noqa: E402
 
 ROUTE = [(0.0, 0.0), (25.0, 0.0), (25.0, 20.0), (5.0, 20.0), (5.0, 5.0)]
 
@@ -83,7 +85,7 @@ def main() -> int:
     print(f"{'wheel loop (20/10 rad/s steps)':32s} {'plant':>10s} {'steady err %':>13s} {'settling s':>11s}")
     for plant_label, plant in (("nominal", nominal), ("h halved", PlantParams(6.0, 4.0))):
         loops: list[tuple[str, MracWheel | Pi]] = [
-            ("MRAC (Eqs. 14-25)", MracWheel(MracParams.for_plant(nominal, gamma=0.02))),
+            ("MRAC (Eqs. 14-25)", MracWheel(MracParams.for_drive(Drive()))),
             ("PI (fixed, nominal)", Pi(nominal)),
         ]
         for name, loop in loops:

@@ -40,6 +40,7 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from schemas.files import Course  # noqa: E402
+from schemas.robot import RobotDescription  # noqa: E402
 from services.common.geomap import GeoMap, geodetic_to_enu, load_course  # noqa: E402
 from services.planner.costmap import CostMap  # noqa: E402
 from services.planner.planning import PlanFailure, Point, path_length, plan, string_pull  # noqa: E402
@@ -156,7 +157,7 @@ def main() -> int:
     every = maps(args)
     legs_total = 0
     for m, (label, geomap, course_legs) in enumerate(every):
-        footprint = CostMap(geomap, PlannerTable().robot_radius_m)
+        footprint = CostMap(geomap, RobotDescription().body.footprint_radius_m)
         legs = course_legs + (random_legs(footprint, rng, args.routes) if m < args.maps else [])
         cases = []
         for a, b in legs:
@@ -165,7 +166,7 @@ def main() -> int:
         legs_total += len(cases)
         for name in names:
             table = tables[name]
-            costmap = costmap_for(table, geomap)
+            costmap = costmap_for(table, RobotDescription().body, geomap)
             fig = figures[name]
             for case in cases:
                 if case.optimum is None:
@@ -201,7 +202,7 @@ def main() -> int:
 
     print(f"bench_planner: {args.maps} generated maps ({', '.join(KINDS)}; scale {args.scale:g}, seeds {SEED}+) "
           f"and the shipped courses, {legs_total} legs; reference: 8-connected grid optimum on the footprint "
-          f"({PlannerTable().robot_radius_m} m)")  # fmt: skip
+          f"({RobotDescription().body.footprint_radius_m} m)")  # fmt: skip
     print(f"{'planner':10s} {'exists':>6s} {'ok':>5s} {'bad':>4s} {'med ms':>7s} {'p95 ms':>7s} {'p95>=200m':>9s} "
           f"{'ratio med':>9s} {'p90':>6s} {'max':>6s} {'>1.05':>5s}  worst")  # fmt: skip
     for name in names:

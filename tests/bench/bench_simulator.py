@@ -20,19 +20,20 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
+from schemas.robot import RobotDescription  # noqa: E402
 from services.common.geomap import load_course  # noqa: E402
 from services.common.node import Node  # noqa: E402
 from services.common.settings import CommonSettings, load_settings  # noqa: E402
+from services.simulator import INTERFACE  # noqa: E402
 from services.simulator.core import Simulation  # noqa: E402
-from services.simulator.node import PUBLISHED  # noqa: E402
 from services.simulator.settings import BUILTIN_COURSE, SimulatorTable  # noqa: E402
 
 
 def run_core(seconds: float, *, camera: bool, node: Node | None = None) -> tuple[float, int]:
     """Real-time factor and message count of ``seconds`` of simulated driving on the built-in course."""
     course, geomap = load_course(BUILTIN_COURSE)
-    sim = Simulation(SimulatorTable(camera=camera), course, geomap)
-    publishers = {spec.template: node.publisher(spec) for spec in PUBLISHED} if node else {}
+    sim = Simulation(SimulatorTable(camera=camera), RobotDescription(), course, geomap)
+    publishers = {spec.template: node.publisher(spec) for spec in INTERFACE.topics()} if node else {}
     steps = round(seconds / sim.dt)
     messages = 0
     start = time.perf_counter()
@@ -55,7 +56,7 @@ def run_core(seconds: float, *, camera: bool, node: Node | None = None) -> tuple
 def camera_costs(frames: int) -> tuple[list[float], list[float]]:
     """Render and encode times (ms) of ``frames`` frames from poses along the course."""
     course, geomap = load_course(BUILTIN_COURSE)
-    sim = Simulation(SimulatorTable(camera=True), course, geomap)
+    sim = Simulation(SimulatorTable(camera=True), RobotDescription(), course, geomap)
     assert sim.camera is not None
     render, encode = [], []
     for k in range(frames):

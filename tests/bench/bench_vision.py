@@ -3,7 +3,7 @@ round-one detector and an HSV-threshold baseline, in the same run.
 
 Run: ``make bench`` or ``.venv/bin/python tests/bench/bench_vision.py [--frames N] [--seed S]``.
 
-Frames: 640x480 from ``services/vision/dataset.py`` with a random look per frame
+Frames: 640x480 from ``services/tools/vision_dataset.py`` with a random look per frame
 (seven kinds of light, exposure and white balance, noise, blur, JPEG quality,
 textured ground, backdrops, four band layouts, base plates, orange
 distractors, occluders, near cones and cones cut by the frame's edge), seed
@@ -33,8 +33,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
+from schemas.robot import RobotDescription  # noqa: E402
+from services.tools.vision_dataset import HELD_OUT_SEED, generate  # noqa: E402
 from services.vision.baseline import detect_hsv  # noqa: E402
-from services.vision.dataset import HELD_OUT_SEED, generate  # noqa: E402
 from services.vision.detector import Camera, Detector  # noqa: E402
 from services.vision.evaluate import evaluate, iou  # noqa: E402
 from services.vision.labels import LabelledImage  # noqa: E402
@@ -87,7 +88,7 @@ def roi_ms(detector: Detector, labelled: object) -> float:
             match = max(found, key=lambda d: iou(d.box, cone.box), default=None)
             if match is None or iou(match.box, cone.box) < 0.35:
                 continue
-            tracker = Tracker(table.tracking, table.shape)
+            tracker = Tracker(table.tracking, table.shape, RobotDescription().camera.forward_m)
             tracker.update(match, 0.0)
             tracker.P[0, 0] = tracker.P[2, 2] = 0.1
             roi = tracker.roi(image.camera)

@@ -1,7 +1,7 @@
 """The executive level's contract: the gateway publishes the same keys, schemas and rates as the simulator.
 
 Both run as real processes on a real Zenoh session; the gateway talks to the
-emulated robot (``services.gateway.emulator``: boards and GPS on real ptys,
+emulated robot (``services.simulator.emulator``: boards and GPS on real ptys,
 the camera as an MJPEG stream), the simulator runs in real time.
 """
 
@@ -50,7 +50,7 @@ def test_the_gateway_looks_exactly_like_the_simulator(tmp_path: Path) -> None:
     hub = Hub(tmp_path / "gw")
     try:
         devices = tmp_path / "devices"
-        hub.start("services.gateway.emulator", "--course", COURSE, "--devices", str(devices), "--camera-port", "0",
+        hub.start("services.simulator.emulator", "--course", COURSE, "--devices", str(devices), "--camera-port", "0",
                   name="emulator")  # fmt: skip
         wait_for((devices / "gps").is_symlink, timeout_s=30, what="the emulated devices")
         url_line = wait_for(lambda: [ln for ln in hub.services[0].log().splitlines() if "camera http://" in ln],

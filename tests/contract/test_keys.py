@@ -8,8 +8,10 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from schemas import MODELS
+from schemas import MODELS, keys
 from schemas.keys import REGISTRY_KEYS, SERVICES, KeyKind, KeySpec, find_spec
+from services import keytable
+from services.common.interface import Interface
 
 ROOT = Path(__file__).resolve().parents[2]
 IDS = [spec.template for spec in REGISTRY_KEYS]
@@ -67,11 +69,27 @@ def test_key_parts_are_checked() -> None:
     assert find_spec("magellan/bruce/nowhere") is None
 
 
-def test_publishers_and_subscribers_are_known_services() -> None:
-    known = {*SERVICES, "executive", "all", "referee", "{service}"}
+def test_publishers_are_known_services() -> None:
+    known = {*SERVICES, "executive", "{service}"}
     for spec in REGISTRY_KEYS:
         assert spec.publisher in known, spec.template
-        assert set(spec.subscribers) <= known, spec.template
+
+
+def test_every_topic_has_a_reader_or_is_recorded_on_purpose() -> None:
+    recorded_only = {keys.FSM_TRANSITION, keys.GROUND_TRUTH}
+    for spec in REGISTRY_KEYS:
+        assert bool(keytable.subscribers(spec)) != (spec in recorded_only), spec.template
+
+
+def test_a_node_is_held_to_its_declared_interface() -> None:
+    interface = Interface("planner", subscribes=(keys.POSE,))
+    assert interface.owns(keys.ROUTE) and interface.owns(keys.HEALTH) and not interface.owns(keys.WHEEL_SPEEDS)
+    assert keys.GPS in Interface("gateway", executive=True).topics()
+    assert keys.SIM_CLOCK not in Interface("gateway", executive=True).topics()
+    assert interface.may_subscribe(keys.POSE) and interface.may_subscribe(keys.SIM_CLOCK)
+    assert not interface.may_subscribe(keys.SONAR)
+    with pytest.raises(ValueError, match="not a topic"):
+        Interface("planner", subscribes=(keys.ALIVE,))
 
 
 def test_no_key_literal_outside_schemas() -> None:

@@ -23,8 +23,8 @@ from hypothesis import strategies as st
 from schemas.files import Course, FileError, MapGeoreference, load_file
 from services.common.codec import Counters
 from services.common.geomap import load_course
+from services.executive.protocol import FrameDecoder
 from services.gateway.nmea import NmeaParser
-from services.gateway.protocol import FrameDecoder
 from services.gateway.settings import GpsParams
 from services.orchestrator.checker import check
 from services.orchestrator.fsmfile import FsmFileError, parse
@@ -166,7 +166,7 @@ def test_atheris_on_the_serial_decoder(tmp_path: Path) -> None:
     script.write_text(
         "import sys, atheris\n"
         "with atheris.instrument_imports():\n"
-        "    from services.gateway.protocol import FrameDecoder\n"
+        "    from services.executive.protocol import FrameDecoder\n"
         "def one(data):\n"
         "    assert list(FrameDecoder().feed(data)) == []\n"
         "atheris.Setup(sys.argv, one)\n"

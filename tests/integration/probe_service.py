@@ -16,11 +16,13 @@ from pydantic import BaseModel, Field, JsonValue
 from schemas import keys
 from schemas.messages import WheelSpeedCommand
 from services.common.errors import ActionError
+from services.common.interface import Interface
 from services.common.node import Node
 from services.common.service import service_main
 from services.common.settings import CommonSettings
 
 NAME = "probe"
+INTERFACE = Interface(NAME, subscribes=(keys.WHEEL_SPEEDS,))
 
 
 class EchoParams(BaseModel):
@@ -65,7 +67,7 @@ def build(node: Node, settings: CommonSettings) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the probe service."""
-    return service_main(NAME, CommonSettings, build, argv, description="runtime probe")
+    return service_main(NAME, CommonSettings, build, argv, description="runtime probe", interface=INTERFACE)
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ from pydantic import JsonValue
 
 from schemas.catalog import ACTIONS, CONDITIONS, Params
 from services.common.errors import ActionError
+from services.common.interface import Interface
 from services.common.node import Node
 from services.common.service import service_main
 from services.common.settings import CommonSettings
@@ -50,7 +51,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         node.action("calls", report, description="The action calls received so far (test only).")
 
-    return service_main(own.name, CommonSettings, build, rest)
+    return service_main(own.name, CommonSettings, build, rest, interface=Interface(own.name))
 
 
 if __name__ == "__main__":

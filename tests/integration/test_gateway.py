@@ -27,8 +27,7 @@ from schemas import keys
 from schemas.base import Header
 from schemas.messages import Bumper, Buttons, EStop, FsmState, GpsFix, Imu, SonarScan, WheelOdometry
 from services.common.codec import decode, encode
-from services.gateway.emulator import BoardEmulator, CameraServer, PtyDevice, nmea_sentences
-from services.gateway.protocol import (
+from services.executive.protocol import (
     ButtonsState,
     ImuSample,
     Light,
@@ -36,6 +35,7 @@ from services.gateway.protocol import (
     Role,
     Sonar,
 )
+from services.simulator.emulator import BoardEmulator, CameraServer, PtyDevice, nmea_sentences
 from tests.integration.harness import Driver, Hub, wait_for
 
 TICKS_PER_REV = 2048

@@ -11,13 +11,14 @@ import numpy as np
 from schemas import keys
 from schemas.base import Header
 from schemas.messages import EstimateStatus, GroundTruth, PoseWithCovariance, WheelSpeedCommand
+from schemas.robot import RobotDescription
 from services.common.codec import decode, encode
-from services.localization.evaluate import LOOP
-from services.simulator.settings import COURSES, RobotParams
+from services.simulator.settings import COURSES
+from services.tools.localization_eval import LOOP
 from tests.integration.harness import Hub, wait_for
 
 OPEN_FIELD = COURSES / "open_field.toml"
-ROBOT = RobotParams()
+ROBOT = RobotDescription().drive
 
 
 def drive_loop(hub: Hub, stop: threading.Event, truth: list[GroundTruth]) -> None:

@@ -6,11 +6,14 @@ exists. The runtime probe runs the same checks, so the test is never empty.
 
 from __future__ import annotations
 
+import importlib
 import signal
 
 import pytest
 
+from schemas import keys
 from services import catalog
+from services.common.interface import NODE_SUBSCRIBES
 from services.simulator.settings import BUILTIN_COURSE
 from tests.integration.harness import Hub
 
@@ -21,6 +24,8 @@ ALONE = {
 """Settings that let a service start with no other module running."""
 
 CASES = [(name, f"services.{name}") for name in catalog.available()] + [("probe", "tests.integration.probe_service")]
+DECLARED_IN = {name: f"services.{name}" for name in catalog.available()} | {"probe": "tests.integration.probe_service"}
+"""Where each service's ``INTERFACE`` is declared."""
 
 
 @pytest.mark.parametrize(("name", "module"), CASES, ids=[name for name, _ in CASES])
@@ -30,6 +35,11 @@ def test_service_starts_answers_and_stops(hub: Hub, name: str, module: str) -> N
     registry = hub.client.registry(name, timeout_s=5)
     assert registry.service == name
     assert len({entry.name for entry in registry.actions}) == len(registry.actions)
+    interface = importlib.import_module(DECLARED_IN[name]).INTERFACE
+    subscribed = {keys.find_spec(pattern) for pattern in registry.subscribes} - set(NODE_SUBSCRIBES)
+    assert subscribed == set(interface.subscribes), "the key table is built from the declaration: keep it true"
+    published = {keys.find_spec(key) for key in registry.publishes}
+    assert None not in published and published <= set(interface.publishes())
     code, seconds = service.stop(signal.SIGINT)
     print(f"{name}: SIGINT to exit {seconds:.3f} s")
     assert code == 0, service.log()

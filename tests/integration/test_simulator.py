@@ -17,14 +17,15 @@ from schemas import keys
 from schemas.base import Header
 from schemas.files import Course, load_file
 from schemas.messages import EStop, GroundTruth, RefereeReport
+from schemas.robot import RobotDescription
 from services.common.codec import decode, encode
 from services.common.geomap import enu_to_geodetic
-from services.simulator.settings import COURSES, RobotParams
+from services.simulator.settings import COURSES
 from tests.integration.harness import Driver, Hub, wait_for
 
 OPEN_FIELD = COURSES / "open_field.toml"
 SPEED = "4"
-ROBOT = RobotParams()
+ROBOT = RobotDescription().drive
 
 
 @pytest.fixture

@@ -5,7 +5,8 @@ from __future__ import annotations
 import threading
 import time
 
-from services.common.clock import NS_PER_S, SimClock, TimerSet, WallClock
+from services.common.clock import SimClock, TimerSet, WallClock
+from services.common.kinematics import NS_PER_S
 
 
 def test_sim_clock_only_moves_forward() -> None:

@@ -12,14 +12,13 @@ from hypothesis import strategies as st
 
 from schemas.base import Header, Vector3
 from schemas.messages import FixQuality, FsmState, GpsFix
+from schemas.robot import RobotDescription
 from services.common.codec import Counters
+from services.executive.protocol import ButtonsState, ImuSample, Light, Odometry, Sonar
 from services.gateway.core import GatewayCore, light_for, rotation_rpy
-from services.gateway.emulator import nmea_sentences
 from services.gateway.nmea import NmeaParser
-from services.gateway.protocol import ButtonsState, ImuSample, Light, Odometry, Sonar
-from services.gateway.settings import SONAR_ANGLES_RAD, GatewayTable, GpsParams
-from services.simulator.sensors import sonar_layout
-from services.simulator.settings import RobotParams
+from services.gateway.settings import GatewayTable, GpsParams
+from services.simulator.emulator import nmea_sentences
 
 MS = 1_000_000
 TICKS = 2048
@@ -30,7 +29,7 @@ def odometry(t_ms: int, left: int, right: int, contact: bool = False) -> Odometr
 
 
 def test_wheel_speeds_come_from_ticks_over_the_boards_clock() -> None:
-    core = GatewayCore(GatewayTable())
+    core = GatewayCore(GatewayTable(), RobotDescription())
     assert core.odometry(0, odometry(0, 0, 0))[0] is None  # the first frame only starts the estimate
     # 1 rev/s on the left, -0.5 rev/s on the right, host timestamps jittered: the board's clock decides
     wheels = None
@@ -45,14 +44,14 @@ def test_wheel_speeds_come_from_ticks_over_the_boards_clock() -> None:
 
 
 def test_the_board_clock_wrapping_is_one_more_period() -> None:
-    core = GatewayCore(GatewayTable())
+    core = GatewayCore(GatewayTable(), RobotDescription())
     core.odometry(0, Odometry(0xFFFFFFFF - 4999, 0, 0, False))
     core.odometry(10 * MS, Odometry(5000, 20, 20, False))
     assert core.wheel_speeds[0] == pytest.approx(2 * math.pi * 20 / TICKS / 0.01)
 
 
 def test_a_gap_in_odometry_is_counted_and_sends_no_motor_command() -> None:
-    core = GatewayCore(GatewayTable())
+    core = GatewayCore(GatewayTable(), RobotDescription())
     core.command(0, 5.0, 5.0)
     core.odometry(0, odometry(0, 0, 0))
     motor, _w, _b = core.odometry(1000 * MS, odometry(1000, 100, 100))
@@ -60,7 +59,7 @@ def test_a_gap_in_odometry_is_counted_and_sends_no_motor_command() -> None:
 
 
 def test_setpoints_drive_and_the_watchdog_stops_the_motors() -> None:
-    core = GatewayCore(GatewayTable())
+    core = GatewayCore(GatewayTable(), RobotDescription())
     core.odometry(0, odometry(0, 0, 0))
     phi = [0.0, 0.0]
     ticks = [0.0, 0.0]
@@ -84,7 +83,7 @@ def test_setpoints_drive_and_the_watchdog_stops_the_motors() -> None:
 
 
 def test_the_estop_zeroes_the_setpoints_until_released() -> None:
-    core = GatewayCore(GatewayTable())
+    core = GatewayCore(GatewayTable(), RobotDescription())
     core.odometry(0, odometry(0, 0, 0))
     core.set_estop(True)
     core.command(5 * MS, 10.0, 10.0)
@@ -94,7 +93,7 @@ def test_the_estop_zeroes_the_setpoints_until_released() -> None:
 
 
 def test_wheels_and_bumper_are_decimated_to_the_simulators_rates() -> None:
-    core = GatewayCore(GatewayTable())
+    core = GatewayCore(GatewayTable(), RobotDescription())
     rng = np.random.default_rng(3)
     wheels = bumpers = 0
     for k in range(1000):  # 10 s of 100 Hz frames, 0-4 ms of host jitter
@@ -106,18 +105,20 @@ def test_wheels_and_bumper_are_decimated_to_the_simulators_rates() -> None:
 
 
 def test_sonar_millimetres_become_the_simulators_scan() -> None:
-    core = GatewayCore(GatewayTable())
+    core = GatewayCore(GatewayTable(), RobotDescription())
     scan = core.sonar(7, Sonar(0, (250, Sonar.NO_ECHO, 10, 7000, 1000, 1, 2, 3, 4, 5, 6)))
     assert scan.ranges_m[:5] == [0.25, 6.0, 0.02, 6.0, 1.0]
-    simulated = [m.yaw_rad for m in sonar_layout(RobotParams().length_m, RobotParams().width_m)]
-    assert scan.angles_rad == pytest.approx(simulated) and list(SONAR_ANGLES_RAD) == pytest.approx(simulated)
+    board_order = [math.radians(a) for a in (-60, -40, -20, 0, 20, 40, 60, 90, 90, -90, -90)]
+    assert scan.angles_rad == pytest.approx(board_order), "the description's mounts, in the sensor board's order"
     with pytest.raises(ValueError, match="reports 3 rangers"):
         core.sonar(7, Sonar(0, (1, 2, 3)))
 
 
 def test_the_imu_is_rotated_into_the_body_frame_and_in_tesla() -> None:
     table = GatewayTable.model_validate({"imu": {"mount_rpy_rad": [0.0, 0.0, math.pi / 2]}})
-    message = GatewayCore(table).imu(1, ImuSample(0, (0.1, 0.0, 0.3), (1.0, 0.0, 9.8), (20.0, 0.0, -40.0)))
+    message = GatewayCore(table, RobotDescription()).imu(
+        1, ImuSample(0, (0.1, 0.0, 0.3), (1.0, 0.0, 9.8), (20.0, 0.0, -40.0))
+    )
     assert message.angular_velocity_rps.y == pytest.approx(0.1) and message.angular_velocity_rps.z == pytest.approx(0.3)
     assert message.linear_acceleration_mps2.y == pytest.approx(1.0)
     assert message.magnetic_field_t.y == pytest.approx(20e-6) and message.magnetic_field_t.z == pytest.approx(-40e-6)
@@ -126,7 +127,7 @@ def test_the_imu_is_rotated_into_the_body_frame_and_in_tesla() -> None:
 
 
 def test_buttons_and_light() -> None:
-    core = GatewayCore(GatewayTable())
+    core = GatewayCore(GatewayTable(), RobotDescription())
     assert core.buttons(3, ButtonsState(True, False)).start
     assert core.fsm(FsmState(header=Header(stamp_ns=0), state="long_approach")) is Light.SLOW_BLINK
     assert light_for("safe_stop", estop=False) is Light.FAST_BLINK

@@ -12,7 +12,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from services.gateway.protocol import (
+from services.executive.protocol import (
     PAYLOADS,
     PROTOCOL_VERSION,
     VECTORS,
@@ -69,7 +69,7 @@ def test_the_crc_is_the_crc_librarys_crc32() -> None:
 
 
 def test_the_committed_vectors_are_what_the_python_side_writes() -> None:
-    assert VECTORS.read_text() == vectors_text(), "run `python -m services.gateway.protocol` and commit the vectors"
+    assert VECTORS.read_text() == vectors_text(), "run `python -m services.executive.protocol` and commit the vectors"
     types = {message.TYPE for _seq, message in vector_messages()}
     assert types == set(PAYLOADS), "every message type has a vector"
 

@@ -14,9 +14,9 @@ from hypothesis import strategies as st
 from schemas import keys
 from schemas.files import GpsOutage
 from schemas.messages import EstimateStatus, FilterKind
+from schemas.robot import Drive
 from services.localization.estimator import Estimator
-from services.localization.evaluate import evaluate, feed, jumps_every, record
-from services.localization.filters import Geometry, make_filter
+from services.localization.filters import make_filter
 from services.localization.model import (
     DIM,
     euler_of,
@@ -29,9 +29,10 @@ from services.localization.model import (
     yaw_of,
 )
 from services.localization.settings import LocalizationTable
+from services.tools.localization_eval import evaluate, feed, jumps_every, record
 
 R_WHEEL, B_HALF = 0.10, 0.25
-GEOMETRY = Geometry(R_WHEEL, B_HALF)
+GEOMETRY = Drive(wheel_radius_m=R_WHEEL, half_track_m=B_HALF)
 
 
 def state(yaw: float = 0.0, position=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0)) -> np.ndarray:
@@ -160,7 +161,7 @@ def test_gps_jumps_are_all_refused_and_a_dropout_degrades_honestly() -> None:
     print(figures)
     assert figures.jumped_fixes > 0 and figures.jumped_fixes_refused == figures.jumped_fixes
     outage = record(70.0, seed=13, outages=[GpsOutage(start_s=30.0, duration_s=30.0)])
-    estimator = Estimator(LocalizationTable(), outage.declination_deg)
+    estimator = Estimator(LocalizationTable(), Drive(), outage.declination_deg)
     truth = iter(outage.truth)
     true_now = next(truth)
     sigmas, statuses, covered = [], [], []
@@ -184,7 +185,7 @@ def test_gps_jumps_are_all_refused_and_a_dropout_degrades_honestly() -> None:
 
 
 def started(kind: FilterKind = FilterKind.EKF) -> Estimator:
-    estimator = Estimator(LocalizationTable(filter=kind))
+    estimator = Estimator(LocalizationTable(filter=kind), Drive())
     mag = np.array([0.0, 2.5e-5, -4e-5])
     estimator.on_imu(0.0, np.zeros(3), np.array([0.0, 0.0, 9.80665]), mag)
     assert estimator.on_gps(0.0, 1.0, 2.0, 0.0, 1.0, None)

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from services.executive.mrac import PlantParams
-from services.motion.closedloop import run
+from schemas.robot import Drive
+from services.common.kinematics import PlantParams, wheel_speeds
 from services.motion.core import Mode, MotionCore
 from services.motion.laws import (
     Gains,
@@ -21,11 +21,11 @@ from services.motion.laws import (
     saturate,
     tracking_error,
     tracking_law,
-    wheel_speeds,
 )
 from services.motion.settings import MotionTable
 from services.motion.sysid import fit, simulated_record
 from services.simulator.settings import COURSES
+from services.tools.closed_loop import run
 
 
 def test_eq7_error_in_the_robot_frame() -> None:
@@ -82,7 +82,7 @@ def test_eq12_dvz_deformation_and_update() -> None:
 def test_eq13_approach_and_eq23_wheels() -> None:
     assert approach_law(4.0, -0.2, 0.35, 1.5) == pytest.approx((1.4, -0.3))
     # v = 1, w = 0.4, r = 0.1, b = 0.25: right = (1 + 0.1) / 0.1 = 11, left = (1 - 0.1) / 0.1 = 9
-    assert wheel_speeds(1.0, 0.4, 0.1, 0.25) == pytest.approx((9.0, 11.0))
+    assert wheel_speeds(1.0, 0.4, wheel_radius_m=0.1, half_track_m=0.25) == pytest.approx((9.0, 11.0))
     assert saturate(40.0, 20.0, 30.0) == pytest.approx((30.0, 15.0)), "scaled together: the curvature is kept"
 
 
@@ -108,7 +108,7 @@ def test_the_dvz_steers_round_an_unmapped_obstacle() -> None:
 
 
 def test_approach_stops_without_a_track_and_back_up_measures_its_distance() -> None:
-    core = MotionCore(MotionTable())
+    core = MotionCore(MotionTable(), Drive())
     core.approach()
     core.on_target(True, 3.0, 0.1, now_s=0.0)
     out = core.step(0.1, (0.0, 0.0, 0.0), 0.05)
@@ -122,7 +122,7 @@ def test_approach_stops_without_a_track_and_back_up_measures_its_distance() -> N
 
 
 def test_a_debounced_contact_stops_the_wheels() -> None:
-    core = MotionCore(MotionTable())
+    core = MotionCore(MotionTable(), Drive())
     core.set_route([(0.0, 0.0), (10.0, 0.0)])
     core.follow((0.0, 0.0, 0.0))
     assert core.step(0.05, (0.0, 0.0, 0.0), 0.05).v_mps > 0

@@ -6,8 +6,10 @@ import math
 
 import pytest
 
+from schemas.robot import Drive
+from services.common.kinematics import PlantParams, body_velocity, wheel_speeds
 from services.executive.controller import ExecutiveParams, SpeedController
-from services.executive.mrac import MracParams, MracWheel, PlantParams, body_velocity, wheel_setpoints
+from services.executive.mrac import MracParams, MracWheel
 
 NS = 1_000_000_000
 
@@ -21,14 +23,14 @@ def test_plant_eq14_zero_order_hold() -> None:
 
 
 def test_eq23_and_eq2_are_inverse_with_hand_numbers() -> None:
-    right, left = wheel_setpoints(1.0, 0.5, wheel_radius_m=0.1, half_track_m=0.25)
-    assert (right, left) == pytest.approx((11.25, 8.75))  # (1 +- 0.25 * 0.5) / 0.1
-    v, omega = body_velocity(right, left, wheel_radius_m=0.1, half_track_m=0.25)
+    left, right = wheel_speeds(1.0, 0.5, wheel_radius_m=0.1, half_track_m=0.25)
+    assert (left, right) == pytest.approx((8.75, 11.25))  # (1 -+ 0.25 * 0.5) / 0.1
+    v, omega = body_velocity(left, right, wheel_radius_m=0.1, half_track_m=0.25)
     assert (v, omega) == pytest.approx((1.0, 0.5))
 
 
 def test_eq24_control_law_and_eq25_adaptation_one_step_by_hand() -> None:
-    params = MracParams(h_m=8.0, a_m=8.0, gamma=0.5, rho1_init=0.7, rho2_init=0.3)
+    params = MracParams(h_m=8.0, a_m=8.0, gamma=0.5, u_max_v=12.0, rho1_init=0.7, rho2_init=0.3)
     wheel = MracWheel(params, phi_m=4.0)
     u = wheel.step(setpoint=10.0, phi=5.0, dt=0.01)
     # e = 5 - 4 = 1; rho1 = 0.7 - 0.01*0.5*10*1 = 0.65; rho2 = 0.3 + 0.01*0.5*5*1 = 0.325
@@ -40,7 +42,7 @@ def test_eq24_control_law_and_eq25_adaptation_one_step_by_hand() -> None:
 
 
 def test_saturation_clamps_and_freezes_adaptation() -> None:
-    wheel = MracWheel(MracParams(u_max_v=12.0, rho1_init=2.0, rho2_init=0.0))
+    wheel = MracWheel(MracParams(h_m=8.0, a_m=8.0, gamma=0.02, u_max_v=12.0, rho1_init=2.0, rho2_init=0.0))
     assert wheel.step(10.0, 0.0, 0.01) == 12.0
     rho = (wheel.rho1, wheel.rho2)
     wheel.step(10.0, 0.0, 0.01)
@@ -63,7 +65,7 @@ def run_loop(plant: PlantParams, params: MracParams, *, seconds: float, setpoint
 @pytest.mark.parametrize("h", [6.0, 24.0])
 def test_adaptation_recovers_a_wrong_plant_gain_and_lyapunov_decreases(h) -> None:
     plant = PlantParams(h=h, a=4.0)
-    params = MracParams.for_plant(PlantParams(12.0, 4.0), gamma=0.02)
+    params = MracParams.for_drive(Drive())  # nominal h=12, a=4, gamma 0.02
     wheel, lyapunov, errors = run_loop(plant, params, seconds=60.0)
     # rho1 moves toward Eq. 16's ideal value for the true plant (convergence needs rich excitation)
     ideal = 8.0 / h
@@ -77,10 +79,7 @@ def test_adaptation_recovers_a_wrong_plant_gain_and_lyapunov_decreases(h) -> Non
 def test_the_printed_eq25_sign_diverges() -> None:
     """Eq. 25 as printed (minus on rho2) makes V grow: why we follow Eq. 21's sign."""
     plant = PlantParams(h=6.0, a=4.0)
-    params = MracParams.for_plant(
-        PlantParams(12.0, 4.0),
-        gamma=0.02,
-    )
+    params = MracParams.for_drive(Drive())
     wheel, phi, dt = MracWheel(params), 0.0, 0.01
     start = None
     for _ in range(3000):
@@ -95,7 +94,7 @@ def test_the_printed_eq25_sign_diverges() -> None:
 
 
 def controller() -> SpeedController:
-    nominal = MracParams.for_plant(PlantParams(12.0, 4.0))
+    nominal = MracParams.for_drive(Drive())
     return SpeedController.create(ExecutiveParams(watchdog_timeout_s=0.3, max_wheel_speed_rps=25.0), nominal, nominal)
 
 

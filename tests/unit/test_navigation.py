@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from schemas.files import GeoPoint, MapGeoreference
+from schemas.robot import RobotDescription
 from services.common.geomap import GeoMap
 from services.motion.core import Hysteresis, MotionCore
 from services.motion.settings import Dvz, MotionTable
@@ -24,7 +25,8 @@ from services.planner.settings import PlannerTable, costmap_for
 ROOT = Path(__file__).resolve().parents[2]
 ORIGIN = GeoPoint(latitude_deg=37.0, longitude_deg=-122.0)
 MPP = 0.25
-FOOTPRINT = PlannerTable().robot_radius_m
+ROVER = RobotDescription()
+FOOTPRINT = ROVER.body.footprint_radius_m
 
 
 def geomap(image: np.ndarray) -> GeoMap:
@@ -43,7 +45,7 @@ def wall_with_gate(gate_m: float, size_m: float = 50.0) -> np.ndarray:
 
 
 def grid_costmap(image: np.ndarray) -> CostMap:
-    return costmap_for(PlannerTable(), geomap(image))
+    return costmap_for(PlannerTable(), ROVER.body, geomap(image))
 
 
 # ---------------------------------------------------------------------------------------- the soft cost
@@ -97,7 +99,7 @@ def test_the_grid_planner_threads_a_gate_of_1_5_m_that_the_hard_inflation_closes
     result = plan(grid_costmap(image), start, goal)
     assert result.planner == "astar"
     assert path_length(result.waypoints) < 1.05 * (math.dist(start, (25.0, 25.0)) + math.dist((25.0, 25.0), goal))
-    rrt = costmap_for(PlannerTable(planner="rrt"), geomap(image))
+    rrt = costmap_for(PlannerTable(planner="rrt"), ROVER.body, geomap(image))
     with pytest.raises(NoPath):  # footprint + margin: 2 m of hard inflation against 1.5 m
         plan(rrt, start, goal, planner="rrt")
 
@@ -217,7 +219,7 @@ def test_hysteresis_in_depth_and_time() -> None:
 def test_a_rover_grazing_gate_posts_does_not_chatter() -> None:
     """Scans that alternate every 0.3-0.6 s between a post intruding 0.25 m and a clear zone, for 30 s (ten
     flips of the deformation a minute and more), give at most two changes of obstacle_detected."""
-    core = MotionCore(MotionTable())
+    core = MotionCore(MotionTable(), ROVER.drive)
     core.set_route([(0.0, 0.0), (100.0, 0.0)])
     pose = (0.0, 0.0, 0.0)
     core.follow(pose)
@@ -255,7 +257,7 @@ def test_returns_from_what_the_route_keeps_clear_of_do_not_deform_the_zone() -> 
     angles = [math.radians(a) for a in (-60, -40, -20, 0, 20, 40, 60)]
 
     def deformed(pose: tuple[float, float, float], extra: dict[int, float] | None = None) -> bool:
-        core = MotionCore(MotionTable())
+        core = MotionCore(MotionTable(), ROVER.drive)
         core.set_route([(0.0, 0.0), (30.0, 0.0)])
         core.follow(pose)
         core.last_v = 1.0
@@ -271,7 +273,7 @@ def test_returns_from_what_the_route_keeps_clear_of_do_not_deform_the_zone() -> 
     assert not deformed(on_route)
     assert deformed(on_route, {3: 1.5}), "a return on the way ahead deforms the zone"
     assert deformed((5.0, 0.35, 0.0)), "off the route, the hedges count"
-    core = MotionCore(MotionTable(dvz=Dvz(corridor_m=0.0)))
+    core = MotionCore(MotionTable(dvz=Dvz(corridor_m=0.0)), ROVER.drive)
     core.set_route([(0.0, 0.0), (30.0, 0.0)])
     core.follow(on_route)
     core.last_v = 1.0

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from schemas.files import GeoPoint, MapGeoreference
+from schemas.robot import RobotDescription
 from services.common.geomap import GeoMap, load_course
 from services.planner.costmap import CostMap
 from services.planner.offline import plan_course
@@ -133,7 +134,7 @@ def test_cone_order_on_a_case_solved_by_hand() -> None:
 def test_the_shipped_courses_plan_off_line_and_draw(tmp_path) -> None:
     for course in sorted(COURSES.glob("*.toml")):
         out = tmp_path / f"{course.stem}.png"
-        found = plan_course(course, PlannerTable(), out)
+        found = plan_course(course, PlannerTable(), RobotDescription().body, out)
         destination = load_course(course)[0].mission.destination.name
         assert found.order.cones[-1] == destination
         assert all(path_length(p.waypoints) > 0 for _, p in found.legs)
@@ -160,9 +161,11 @@ def serpentine(gap_m: float = 1.5, pitch_m: float = 3.0, turns: int = 8, width_m
 def test_a_leg_rrt_times_out_on_is_solved_by_the_grid_planner() -> None:
     maze = serpentine()
     start, goal = (20.0, maze.shape[0] * MPP - 1.5), (20.0, 1.5)
-    same_space = CostMap(maze, PlannerTable().robot_radius_m)  # RRT on the very same configuration space, no soft cost
+    same_space = CostMap(
+        maze, RobotDescription().body.footprint_radius_m
+    )  # RRT on the very same configuration space, no soft cost
     with pytest.raises(Timeout):
         plan(same_space, start, goal, planner="rrt", seed=7, attempts=2, iterations=20_000, time_limit_s=30.0)
-    result = plan(costmap_for(PlannerTable(), maze), start, goal)
+    result = plan(costmap_for(PlannerTable(), RobotDescription().body, maze), start, goal)
     assert result.length_m > 8 * 30.0, "the whole serpentine, every turn"
     assert all(same_space.segment_free(a, b) for a, b in zip(result.waypoints, result.waypoints[1:], strict=False))

@@ -13,6 +13,7 @@ import pytest
 from schemas import keys
 from schemas.base import Point2
 from schemas.files import Course, GpsJump, GpsOutage
+from schemas.robot import RobotDescription
 from services.common.geomap import geodetic_to_enu, load_course
 from services.simulator.core import Simulation
 from services.simulator.settings import COURSES, SimulatorTable
@@ -24,7 +25,7 @@ def make(course_path: Path = OPEN_FIELD, *, camera: bool = False, seed: int = 1,
     course, geomap = load_course(course_path)
     if noise:
         course = course.model_copy(update={"noise": course.noise.model_copy(update=noise)})
-    return Simulation(SimulatorTable(seed=seed, camera=camera), course, geomap)
+    return Simulation(SimulatorTable(seed=seed, camera=camera), RobotDescription(), course, geomap)
 
 
 def drive(sim: Simulation, left: float, right: float, seconds: float) -> list:
@@ -41,7 +42,7 @@ def test_straight_and_turning_motion_follow_eq2() -> None:
     x0, y0, yaw0 = sim.world.pose()
     drive(sim, 8.0, 8.0, 2.0)
     x1, y1, _ = sim.world.pose()
-    r = sim.settings.robot.wheel_radius_m
+    r = sim.rover.drive.wheel_radius_m
     truth = sim.ground_truth()
     v = r / 2 * (truth.left_wheel_rps + truth.right_wheel_rps)
     assert math.hypot(x1 - x0, y1 - y0) == pytest.approx(v * 2.0, rel=0.01)
@@ -50,7 +51,7 @@ def test_straight_and_turning_motion_follow_eq2() -> None:
     _, _, yaw_a = sim.world.pose()
     drive(sim, 4.0, 8.0, 1.0)
     _, _, yaw_b = sim.world.pose()
-    b = sim.settings.robot.half_track_m
+    b = sim.rover.drive.half_track_m
     truth = sim.ground_truth()
     omega = r / (2 * b) * (truth.right_wheel_rps - truth.left_wheel_rps)  # Eq. 2, third row
     assert yaw_b - yaw_a == pytest.approx(omega * 1.0, rel=0.02)
@@ -150,7 +151,7 @@ def test_encoders_are_quantised_and_track_the_wheels() -> None:
     wheels = [o.message for o in drive(sim, 6.0, 6.0, 5.0) if o.spec is keys.WHEELS]
     last = wheels[-1]
     assert last.left_angular_velocity_rps == pytest.approx(sim.phi[0], rel=0.02)
-    step = 2 * math.pi / sim.settings.robot.encoder_ticks_per_rev / (1 / sim.settings.rates.wheels_hz)
+    step = 2 * math.pi / sim.rover.drive.encoder_ticks_per_rev / (1 / sim.settings.rates.wheels_hz)
     assert (last.left_angular_velocity_rps / step) == pytest.approx(round(last.left_angular_velocity_rps / step))
 
 
@@ -158,7 +159,7 @@ def test_sonar_sees_an_obstacle_ahead() -> None:
     sim = make(COURSES / "hidden_obstacle.toml", sonar_sigma_m=0.0)
     scans = [o.message for o in drive(sim, 8.0, 8.0, 20.0) if o.spec is keys.SONAR]
     front = [scan.ranges_m[3] for scan in scans]
-    assert front[0] == sim.settings.robot.sonar_max_range_m
+    assert front[0] == sim.rover.sonar.max_range_m
     assert min(front) < 1.0, "the trailer 17 m ahead comes within the sonar's reach"
     assert sim.ground_truth().collisions == 0 or sim.referee.start_s is None
 
@@ -232,7 +233,7 @@ def test_camera_renders_an_orange_cone_ahead() -> None:
 def test_lighting_darkens_the_frame(lighting) -> None:
     course, geomap = load_course(OPEN_FIELD)
     course = course.model_copy(update={"lighting": lighting})
-    sim = Simulation(SimulatorTable(camera=True), course, geomap)
+    sim = Simulation(SimulatorTable(camera=True), RobotDescription(), course, geomap)
     frame = [o for o in drive(sim, 0.0, 0.0, 0.2) if o.spec is keys.CAMERA][-1]
     mean = cv2.imdecode(np.frombuffer(frame.jpeg, np.uint8), cv2.IMREAD_GRAYSCALE).mean()
     assert {"day": mean > 120, "dusk": 50 < mean < 120, "night": mean < 40}[lighting]

@@ -8,12 +8,13 @@ import cv2
 import numpy as np
 import pytest
 
+from schemas.robot import RobotDescription
 from services.common.geomap import load_course
 from services.simulator.camera import Camera as Renderer
-from services.simulator.settings import COURSES, RobotParams
+from services.simulator.settings import COURSES
 from services.simulator.world import World
+from services.tools.vision_dataset import generate
 from services.vision.calibrate import Calibration, fit, read, write
-from services.vision.dataset import generate
 from services.vision.detector import (
     Camera,
     Detection,
@@ -219,7 +220,7 @@ def detection_at(forward: float, left: float) -> Detection:
 
 
 def test_the_tracker_gates_outliers_and_is_reset_after_five_rejections() -> None:
-    tracker = Tracker(TABLE.tracking, TABLE.shape)
+    tracker = Tracker(TABLE.tracking, TABLE.shape, RobotDescription().camera.forward_m)
     t = 0.0
     state = tracker.update(detection_at(8.0, 0.5), t)
     assert state.tracking and state.updated
@@ -241,7 +242,7 @@ def test_the_tracker_gates_outliers_and_is_reset_after_five_rejections() -> None
 
 
 def test_the_region_of_interest_contains_the_predicted_cone() -> None:
-    tracker = Tracker(TABLE.tracking, TABLE.shape)
+    tracker = Tracker(TABLE.tracking, TABLE.shape, RobotDescription().camera.forward_m)
     tracker.update(detection_at(4.0, 0.6), 0.0)
     roi = tracker.roi(CAMERA)
     assert roi is not None
@@ -278,13 +279,13 @@ def test_calibration_fits_robustly_and_round_trips(tmp_path) -> None:
 
 def test_the_tracker_on_a_rendered_frame_sequence_follows_the_cone_then_resets_when_it_is_gone() -> None:
     course, geomap = load_course(COURSES / "open_field.toml")
-    robot = RobotParams()
+    robot = RobotDescription()
     world = World(course, geomap, robot)
-    renderer = Renderer(world, width_px=640, height_px=480, fx_px=robot.camera_fx_px,
-                        mount_height_m=robot.camera_height_m, lighting="day", noise_sigma=3.0, jpeg_quality=80,
+    renderer = Renderer(world, width_px=640, height_px=480, fx_px=robot.camera.fx_px,
+                        mount_height_m=robot.camera.height_m, lighting="day", noise_sigma=3.0, jpeg_quality=80,
                         rng=np.random.default_rng(4))  # fmt: skip
     camera = Camera(640, 480, renderer.fx, renderer.fy, renderer.cx, renderer.cy)
-    detector, tracker = Detector(TABLE), Tracker(TABLE.tracking, TABLE.shape)
+    detector, tracker = Detector(TABLE), Tracker(TABLE.tracking, TABLE.shape, RobotDescription().camera.forward_m)
     cone = (15.0, 25.0)
     yaw = math.atan2(25.0 - 18.0, 15.0 - 9.0)
     t, states, errors = 0.0, [], []

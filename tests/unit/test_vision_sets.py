@@ -11,12 +11,13 @@ import numpy as np
 import pytest
 
 from schemas.files import FileError
+from schemas.robot import RobotDescription
 from services.common.geomap import load_course
 from services.simulator.camera import Camera as Renderer
 from services.simulator.looks import BAND_LAYOUTS, LIGHTINGS, Look, random_look
-from services.simulator.settings import COURSES, RobotParams
+from services.simulator.settings import COURSES
 from services.simulator.world import World
-from services.vision.dataset import Frames, camera_of, generate
+from services.tools.vision_dataset import Frames, camera_of, generate
 from services.vision.detector import Detection, Detector
 from services.vision.evaluate import Figures, Mistake, Report, contact_sheet, evaluate, iou, score
 from services.vision.labels import LabelledCone, LabelledImage, LabelledSet, find_labels, load, write
@@ -182,9 +183,9 @@ def test_random_looks_cover_the_conditions_and_the_plain_look_is_the_simulators(
 
 def test_eval_runs_the_tracker_over_a_sequence_searching_its_region_of_interest() -> None:
     course, geomap = load_course(COURSES / "open_field.toml")
-    robot = RobotParams()
-    renderer = Renderer(World(course, geomap, robot), width_px=640, height_px=480, fx_px=robot.camera_fx_px,
-                        mount_height_m=robot.camera_height_m, lighting="day", noise_sigma=3.0, jpeg_quality=80,
+    robot = RobotDescription()
+    renderer = Renderer(World(course, geomap, robot), width_px=640, height_px=480, fx_px=robot.camera.fx_px,
+                        mount_height_m=robot.camera.height_m, lighting="day", noise_sigma=3.0, jpeg_quality=80,
                         rng=np.random.default_rng(4))  # fmt: skip
     camera = camera_of(renderer)
     yaw = math.atan2(25.0 - 18.0, 15.0 - 9.0)  # toward the open field's first cone

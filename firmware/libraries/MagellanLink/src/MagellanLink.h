@@ -1,6 +1,6 @@
 // MagellanLink: the serial frame protocol between the Magellan gateway and its microcontrollers.
 //
-// The same bytes as services/gateway/protocol.py (docs/protocol.md): COBS(type | seq u16 | payload |
+// The same bytes as services/executive/protocol.py (docs/protocol.md): COBS(type | seq u16 | payload |
 // crc32 u32), then a 0x00 delimiter, little-endian throughout. Plain C++11 with no Arduino dependency, so
 // the host's g++ builds it and firmware/test/test_link.cpp checks it against the Python implementation
 // (shared vectors in firmware/test/vectors.txt). No heap, no exceptions: fit for an 8-bit AVR.

@@ -22,7 +22,9 @@ from schemas import keys
 from schemas.base import Point2
 from schemas.files import GpsJump, GpsOutage
 from schemas.messages import FilterKind, GpsFix, GroundTruth, Imu, WheelOdometry
+from schemas.robot import RobotDescription
 from services.common.geomap import LocalTangent, load_course
+from services.common.kinematics import wheel_speeds
 from services.localization.estimator import Estimator
 from services.localization.settings import LocalizationTable
 from services.simulator.core import Simulation
@@ -61,8 +63,8 @@ def record(
         update={"gps_sigma_m": gps_sigma_m, "gps_outages": outages or [], "gps_jumps": jumps or []}
     )
     course = course.model_copy(update={"noise": noise, "start": course.start.model_copy(update={"yaw_rad": 0.0})})
-    sim = Simulation(SimulatorTable(camera=False, seed=seed), course, geomap)
-    robot = sim.settings.robot
+    rover = RobotDescription()
+    sim = Simulation(SimulatorTable(camera=False, seed=seed), rover, course, geomap)
     run = Run(
         outages=list(noise.gps_outages),
         jumps=list(noise.gps_jumps),
@@ -84,8 +86,11 @@ def record(
             error = math.atan2(math.sin(error), math.cos(error))
             omega = max(-1.0, min(1.0, 2.0 * error))
             v = speed_mps * max(0.2, math.cos(error))
-            b, r = robot.half_track_m, robot.wheel_radius_m
-            sim.command((v - b * omega) / r, (v + b * omega) / r)  # Eq. 23
+            sim.command(
+                *wheel_speeds(
+                    v, omega, wheel_radius_m=rover.drive.wheel_radius_m, half_track_m=rover.drive.half_track_m
+                )
+            )
         for out in sim.step():
             message = out.message
             t = message.header.stamp_ns / 1e9
@@ -148,7 +153,7 @@ class Figures:
 def evaluate(run: Run, kind: FilterKind, table: LocalizationTable | None = None, *, settle_s: float = 5.0) -> Figures:
     """Replay ``run`` through one filter and compare with ground truth."""
     table = (table or LocalizationTable()).model_copy(update={"filter": kind})
-    estimator = Estimator(table, run.declination_deg)
+    estimator = Estimator(table, RobotDescription().drive, run.declination_deg)
     truth = iter(run.truth)
     pending = next(truth, None)
     errors: list[tuple[float, float]] = []

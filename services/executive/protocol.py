@@ -16,7 +16,7 @@ the next zero. The CRC parameters are those of ``crc.Crc32.CRC32`` (the
 ``zlib.crc32``, the same polynomial in C (the pure-Python ``crc`` calculator
 costs about 340 us per frame here, zlib 0.1 us). The firmware's
 ``MagellanLink`` implements the same bytes; ``firmware/test/vectors.txt``,
-written by ``python -m services.gateway.protocol``, holds both sides to them.
+written by ``python -m services.executive.protocol``, holds both sides to them.
 """
 
 from __future__ import annotations
@@ -395,7 +395,7 @@ def vectors_text() -> str:
     """``firmware/test/vectors.txt``: one ``TYPE SEQ PAYLOAD_HEX FRAME_HEX`` line per message."""
     lines = [
         "# Shared test vectors of the Magellan serial protocol (docs/protocol.md).",
-        "# Written by `python -m services.gateway.protocol`; checked by tests/unit/test_gateway_protocol.py",
+        "# Written by `python -m services.executive.protocol`; checked by tests/unit/test_gateway_protocol.py",
         "# (Python) and firmware/test/test_link.cpp (the firmware's C++). Columns: type seq payload frame (hex).",
     ]
     for seq, message in vector_messages():

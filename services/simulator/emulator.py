@@ -15,7 +15,7 @@ other change (``magellan sim --profile emulated``).
   and hooks to corrupt, drop or repeat what it sends.
 - ``CameraServer``: an MJPEG-over-HTTP stream, like an IP camera's.
 - ``HardwareEmulator``: runs the physics in real time and feeds all of them;
-  as a service (``python -m services.gateway.emulator``) it also serves the
+  as a service (``python -m services.simulator.emulator``) it also serves the
   simulator's ``press`` and ``status`` actions and publishes the referee and
   ground truth (simulation-only keys), so ``magellan sim`` can score a run.
 """
@@ -45,10 +45,11 @@ from pydantic import BaseModel, Field, JsonValue
 from schemas import keys
 from schemas.catalog import Press
 from schemas.messages import GpsFix, Imu, SonarScan
+from schemas.robot import RobotDescription
 from services.common.geomap import load_course
 from services.common.node import Node
 from services.common.service import Flag, service_main
-from services.gateway.protocol import (
+from services.executive.protocol import (
     PROTOCOL_VERSION,
     ButtonsState,
     FrameDecoder,
@@ -64,6 +65,7 @@ from services.gateway.protocol import (
     Sonar,
     encode,
 )
+from services.simulator import INTERFACE
 from services.simulator.core import Simulation
 from services.simulator.settings import SimulatorSettings, SimulatorTable
 
@@ -324,10 +326,10 @@ class EmulatorSettings(SimulatorSettings):
 class HardwareEmulator:
     """The physics behind the emulated boards, GPS and camera, in real time."""
 
-    def __init__(self, table: EmulatorTable) -> None:
+    def __init__(self, table: EmulatorTable, rover: RobotDescription) -> None:
         course, geomap = load_course(table.course)
         rates = table.rates.model_copy(update={"wheels_hz": 100.0, "clock_hz": 1.0})
-        self.sim = Simulation(table.model_copy(update={"rates": rates}), course, geomap)
+        self.sim = Simulation(table.model_copy(update={"rates": rates}), rover, course, geomap)
         self.course = course
         devices = table.devices
         self.motor = BoardEmulator(PtyDevice(devices / "motor"), Role.MOTOR_BOARD)
@@ -406,7 +408,7 @@ class HardwareEmulator:
 def build(node: Node, settings: EmulatorSettings) -> None:
     """Start the emulated hardware and serve the simulator's scoring actions."""
     table = settings.simulator
-    hardware = HardwareEmulator(table)
+    hardware = HardwareEmulator(table, settings.rover)
     log.info("course %s; devices in %s; camera %s", hardware.course.name, table.devices,
              hardware.camera.url if hardware.camera else "off")  # fmt: skip
     publishers = {spec.template: node.publisher(spec) for spec in (keys.REFEREE, keys.GROUND_TRUTH)}
@@ -436,7 +438,9 @@ FLAGS = {
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the hardware emulator."""
-    return service_main(NAME, EmulatorSettings, build, argv, description=__doc__ or "", flags=FLAGS)
+    return service_main(
+        NAME, EmulatorSettings, build, argv, description=__doc__ or "", flags=FLAGS, interface=INTERFACE
+    )
 
 
 if __name__ == "__main__":

@@ -29,10 +29,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from schemas.robot import RobotDescription
 from services.common.geomap import load_course
 from services.simulator.camera import Camera as Renderer
 from services.simulator.looks import DISTRACTORS, LIGHTINGS, Look, random_look, random_prop
-from services.simulator.settings import COURSES, RobotParams
+from services.simulator.settings import COURSES, SimulatorTable
 from services.simulator.world import World
 from services.vision.detector import Camera
 from services.vision.labels import LabelledCone, LabelledImage, LabelledSet
@@ -58,19 +59,20 @@ class Frames:
         if looks not in ("random", "plain"):
             raise ValueError(f"looks must be random or plain, not {looks!r}")
         self.seed, self.looks = seed, looks
-        robot = RobotParams()
+        rover = RobotDescription()
+        camera = rover.camera
         self.worlds = []
         for name in COURSE_FILES:
             course, geomap = load_course(COURSES / name)
-            world = World(course, geomap, robot)
+            world = World(course, geomap, rover)
             renderer = Renderer(
-                world, width_px=robot.camera_width_px, height_px=robot.camera_height_px,
-                fx_px=robot.camera_fx_px, mount_height_m=robot.camera_height_m, lighting="day", noise_sigma=3.0,
-                jpeg_quality=robot.jpeg_quality, rng=np.random.default_rng([seed, 10**6]),
+                world, width_px=camera.width_px, height_px=camera.height_px,
+                fx_px=camera.fx_px, mount_height_m=camera.height_m, lighting="day", noise_sigma=3.0,
+                jpeg_quality=SimulatorTable().jpeg_quality, rng=np.random.default_rng([seed, 10**6]),
             )  # fmt: skip
             self.worlds.append((name.removesuffix(".toml"), world, renderer))
         self.camera = camera_of(self.worlds[0][2])
-        self.half_fov = math.atan(robot.camera_width_px / 2 / robot.camera_fx_px)
+        self.half_fov = math.atan(camera.width_px / 2 / camera.fx_px)
 
     def frame(self, k: int) -> LabelledImage:
         """Frame ``k``: the same whatever else is drawn."""

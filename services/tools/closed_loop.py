@@ -15,9 +15,11 @@ from pathlib import Path
 
 from schemas import keys
 from schemas.messages import Bumper, SonarScan
+from schemas.robot import RobotDescription
 from services.common.geomap import load_course
+from services.common.kinematics import wheel_speeds
 from services.motion.core import Mode, MotionCore, Point, Pose, distance_to_segment
-from services.motion.laws import saturate, wheel_speeds, wrap
+from services.motion.laws import saturate, wrap
 from services.motion.settings import MotionTable
 from services.simulator.core import Simulation
 from services.simulator.settings import SimulatorTable
@@ -87,8 +89,9 @@ def run(
     if start is not None:
         course = course.model_copy(update={"start": course.start.model_copy(
             update={"x_m": start[0], "y_m": start[1], "yaw_rad": start[2]})})  # fmt: skip
-    sim = Simulation(SimulatorTable(camera=False, seed=seed), course, geomap)
-    core = MotionCore(table)
+    rover = RobotDescription()
+    sim = Simulation(SimulatorTable(camera=False, seed=seed), rover, course, geomap)
+    core = MotionCore(table, rover.drive)
     core.set_route(route)
     trace = Trace()
     every = max(1, round(1.0 / (table.rate_hz * sim.dt)))
@@ -114,8 +117,11 @@ def run(
                 if math.dist(pose[:2], route[-1]) < 0.5:
                     v = omega = 0.0
                     trace.route_done_at_s = trace.route_done_at_s or now
-                left, right = saturate(*wheel_speeds(v, omega, table.wheel_radius_m, table.half_track_m),
-                                       table.max_wheel_rps)  # fmt: skip
+                drive = rover.drive
+                left, right = saturate(
+                    *wheel_speeds(v, omega, wheel_radius_m=drive.wheel_radius_m, half_track_m=drive.half_track_m),
+                    table.max_wheel_rps,
+                )
             sim.command(left, right)
             trace.t_s.append(now)
             trace.poses.append(pose)
