@@ -16,9 +16,10 @@ parameters holds while the module says it is ``active``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, JsonValue
 
 
 class Params(BaseModel):
@@ -42,14 +43,31 @@ class Threshold:
     op: Op
 
 
+class Result(BaseModel):
+    """Base of every action's result model: what an ``ok`` reply's ``result`` holds."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class Failure(StrEnum):
+    """Base of the typed error codes a module's actions fail with (Nav2 puts them in the action definition).
+
+    The generic codes of ``schemas.messages.ActionErrorCode`` (unknown_action, invalid_params, timeout,
+    unavailable, failed) apply to every action besides."""
+
+
 @dataclass(frozen=True)
 class ActionSpec:
-    """An action a module serves."""
+    """An action a module serves: its parameters, its result and the error codes it may fail with."""
 
     service: str
     name: str
     params: type[Params]
     description: str
+    result: type[Result]
+    errors: tuple[Failure, ...] = ()
+    fsm: bool = True
+    """Callable from an FSM file (the orchestrator's own actions are for operators, not for the machine)."""
 
 
 @dataclass(frozen=True)
@@ -150,28 +168,300 @@ class Press(Params):
     button: Literal["start", "stop"]
 
 
+# ---------------------------------------------------------------------------- error codes
+
+
+class LocalizationFailure(Failure):
+    """Why a localization action failed."""
+
+    NO_FIX = "no_fix"
+    OUTSIDE_MAP = "outside_map"
+
+
+class MotionFailure(Failure):
+    """Why a motion action failed."""
+
+    ESTOP = "estop"
+    NO_ROUTE = "no_route"
+    NO_POSE = "no_pose"
+
+
+class PlannerFailure(Failure):
+    """Why a planner action failed; the planning codes are those of ``services/planner/planning.py``."""
+
+    NO_POSE = "no_pose"
+    UNKNOWN_CONE = "unknown_cone"
+    MISSION_COMPLETE = "mission_complete"
+    NO_GOAL = "no_goal"
+    OFF_MAP = "off_map"
+    DESTINATION = "destination"
+    START_IN_OBSTACLE = "start_in_obstacle"
+    GOAL_IN_OBSTACLE = "goal_in_obstacle"
+    NO_PATH = "no_path"
+    TIMEOUT = "timeout"
+
+
+class SimulatorFailure(Failure):
+    """Why a simulator action failed."""
+
+    NOT_PAUSED = "not_paused"
+
+
+class OrchestratorFailure(Failure):
+    """Why an orchestrator action failed."""
+
+    NOT_STOPPED = "not_stopped"
+    BAD_STATE = "bad_state"
+    MODULES_NOT_READY = "modules_not_ready"
+    """At start, not an action: the modules the file needs did not come up, or their registries refuse it."""
+
+
+PLANNING = (
+    PlannerFailure.NO_POSE,
+    PlannerFailure.START_IN_OBSTACLE,
+    PlannerFailure.GOAL_IN_OBSTACLE,
+    PlannerFailure.NO_PATH,
+    PlannerFailure.TIMEOUT,
+)
+"""What planning a route may fail with."""
+
+
+# ---------------------------------------------------------------------------- result models
+
+
+class Origin(Result):
+    """The ENU origin now in force."""
+
+    latitude_deg: float
+    longitude_deg: float
+
+
+class Reset(Result):
+    """The filter restarts from the next fix."""
+
+    reset: bool
+
+
+class FilterSelected(Result):
+    """The fusion filter now running."""
+
+    filter: Literal["ekf", "ukf"]
+
+
+class Following(Result):
+    """Route tracking started."""
+
+    segments: int = Field(ge=0)
+    speed_mps: float
+
+
+class MotionMode(Result):
+    """The motion module's mode now."""
+
+    mode: Literal["idle", "approach", "back_up"]
+
+
+class BackingUp(MotionMode):
+    """Backing away started."""
+
+    distance_m: float
+
+
+class SpeedSet(Result):
+    """The cruise speed now."""
+
+    speed_mps: float
+
+
+class Searching(Result):
+    """What vision looks for (None: nothing, detection stopped)."""
+
+    searching: str | None
+
+
+class MapLoaded(Result):
+    """The map now planned on."""
+
+    rows: int
+    cols: int
+    metres_per_pixel: float
+
+
+class Planned(Result):
+    """A route was planned and published."""
+
+    goal: str | None = Field(description="The cone, or None for a point.")
+    length_m: float
+    segments: int
+    planner: str
+
+
+class ObstacleAdded(Result):
+    """What became of a reported obstacle."""
+
+    added: bool
+    replanned: bool
+    reason: str | None = Field(default=None, description="Why it was not added, or why no replan was needed.")
+    code: str | None = Field(default=None, description="The planning failure, when the replan failed.")
+    length_m: float | None = Field(default=None, description="The new route's length, when replanned.")
+
+
+class ConeDone(Result):
+    """The cone order moved on."""
+
+    done: str | None
+    next: str | None
+
+
+class ObstaclesCleared(Result):
+    """The local obstacle layer was forgotten."""
+
+    cleared_marks: int = Field(ge=0)
+
+
+class ConeSkipped(Result):
+    """A bonus cone was given up."""
+
+    skipped: str
+    next: str | None
+
+
+class Pressed(Result):
+    """A simulated button press."""
+
+    button: Literal["start", "stop"]
+    sim_time_s: float
+
+
+class SimTime(Result):
+    """The simulated time now."""
+
+    sim_time_s: float
+
+
+class SimStatus(SimTime):
+    """The simulator's view of the run."""
+
+    paused: bool
+    course: str
+    referee: dict[str, JsonValue] = Field(description="The referee's report (RefereeReport without its header).")
+
+
+class Resume(Params):
+    """Leave safe_stop."""
+
+    state: str | None = Field(default=None, max_length=64, description="default: the interrupted state")
+
+
+class MachineState(Result):
+    """The FSM's state now."""
+
+    state: str
+
+
+class MachineStatus(MachineState):
+    """The FSM's state, timers and counters."""
+
+    last_state: str | None
+    mission: str
+    timers: dict[str, float]
+    counters: dict[str, int]
+
+
 ACTIONS: tuple[ActionSpec, ...] = (
-    ActionSpec("localization", "set_origin", SetOrigin, "Define the coordinate system origin (inside the map)."),
-    ActionSpec("localization", "reset", NoParams, "Restart the filter from the next GPS fix."),
-    ActionSpec("localization", "select_filter", SelectFilter, "Run the EKF or the UKF."),
-    ActionSpec("motion", "follow_route", Speed, "Track the current route with the virtual robot (Eqs. 7-11)."),
-    ActionSpec("motion", "stop", NoParams, "Stop the wheels."),
-    ActionSpec("motion", "approach_target", Speed, "Drive to the tracked cone (Eq. 13)."),
-    ActionSpec("motion", "back_up", BackUp, "Back away, after touching a cone."),
-    ActionSpec("motion", "set_speed", SetSpeed, "Set the cruise speed."),
-    ActionSpec("vision", "search", Search, "Look for a cone and track it (Eq. 27)."),
-    ActionSpec("vision", "stop", NoParams, "Stop detecting."),
-    ActionSpec("planner", "set_map", SetMap, "Load a geo-referenced map."),
-    ActionSpec("planner", "plan_route", PlanRoute, "Plan a route (grid A* or OMPL) to a cone or a point."),
-    ActionSpec("planner", "replan", NoParams, "Plan again to the current goal with the obstacles met."),
-    ActionSpec("planner", "add_obstacle", AddObstacle, "Add an obstacle met on the way to the local layer."),
-    ActionSpec("planner", "next_cone", NoParams, "Mark the current cone done and move to the next of the order."),
-    ActionSpec("planner", "clear_obstacles", NoParams, "Forget the local obstacle layer (a recovery)."),
-    ActionSpec("planner", "skip_cone", NoParams, "Give up the current bonus cone (never the destination)."),
-    ActionSpec("simulator", "press", Press, "Press the start or stop button for 0.5 s."),
-    ActionSpec("simulator", "pause", NoParams, "Freeze simulated time."),
-    ActionSpec("simulator", "resume", NoParams, "Let simulated time run again."),
-    ActionSpec("simulator", "status", NoParams, "Simulated time and the referee's view of the run."),
+    ActionSpec(
+        "localization",
+        "set_origin",
+        SetOrigin,
+        "Define the coordinate system origin (inside the map).",
+        Origin,
+        (LocalizationFailure.NO_FIX, LocalizationFailure.OUTSIDE_MAP),
+    ),
+    ActionSpec("localization", "reset", NoParams, "Restart the filter from the next GPS fix.", Reset),
+    ActionSpec("localization", "select_filter", SelectFilter, "Run the EKF or the UKF.", FilterSelected),
+    ActionSpec(
+        "motion",
+        "follow_route",
+        Speed,
+        "Track the current route with the virtual robot (Eqs. 7-11).",
+        Following,
+        (MotionFailure.ESTOP, MotionFailure.NO_ROUTE),
+    ),
+    ActionSpec("motion", "stop", NoParams, "Stop the wheels.", MotionMode),
+    ActionSpec(
+        "motion", "approach_target", Speed, "Drive to the tracked cone (Eq. 13).", MotionMode, (MotionFailure.ESTOP,)
+    ),
+    ActionSpec(
+        "motion",
+        "back_up",
+        BackUp,
+        "Back away, after touching a cone.",
+        BackingUp,
+        (MotionFailure.ESTOP, MotionFailure.NO_POSE),
+    ),
+    ActionSpec("motion", "set_speed", SetSpeed, "Set the cruise speed.", SpeedSet),
+    ActionSpec("vision", "search", Search, "Look for a cone and track it (Eq. 27).", Searching),
+    ActionSpec("vision", "stop", NoParams, "Stop detecting.", Searching),
+    ActionSpec("planner", "set_map", SetMap, "Load a geo-referenced map.", MapLoaded),
+    ActionSpec(
+        "planner",
+        "plan_route",
+        PlanRoute,
+        "Plan a route (grid A* or OMPL) to a cone or a point.",
+        Planned,
+        (PlannerFailure.UNKNOWN_CONE, PlannerFailure.MISSION_COMPLETE, *PLANNING),
+    ),
+    ActionSpec(
+        "planner",
+        "replan",
+        NoParams,
+        "Plan again to the current goal with the obstacles met.",
+        Planned,
+        (PlannerFailure.NO_GOAL, *PLANNING),
+    ),
+    ActionSpec(
+        "planner",
+        "add_obstacle",
+        AddObstacle,
+        "Add an obstacle met on the way to the local layer.",
+        ObstacleAdded,
+        (PlannerFailure.OFF_MAP,),
+    ),
+    ActionSpec(
+        "planner", "next_cone", NoParams, "Mark the current cone done and move to the next of the order.", ConeDone
+    ),
+    ActionSpec(
+        "planner", "clear_obstacles", NoParams, "Forget the local obstacle layer (a recovery).", ObstaclesCleared
+    ),
+    ActionSpec(
+        "planner",
+        "skip_cone",
+        NoParams,
+        "Give up the current bonus cone (never the destination).",
+        ConeSkipped,
+        (PlannerFailure.MISSION_COMPLETE, PlannerFailure.DESTINATION),
+    ),
+    ActionSpec("simulator", "press", Press, "Press the start or stop button for 0.5 s.", Pressed),
+    ActionSpec("simulator", "pause", NoParams, "Freeze simulated time.", SimTime),
+    ActionSpec(
+        "simulator", "resume", NoParams, "Let simulated time run again.", SimTime, (SimulatorFailure.NOT_PAUSED,)
+    ),
+    ActionSpec("simulator", "status", NoParams, "Simulated time and the referee's view of the run.", SimStatus),
+    ActionSpec(
+        "orchestrator",
+        "resume",
+        Resume,
+        "Leave safe_stop (to a state, or where it was).",
+        MachineState,
+        (OrchestratorFailure.NOT_STOPPED, OrchestratorFailure.BAD_STATE),
+        fsm=False,
+    ),
+    ActionSpec(
+        "orchestrator", "state", NoParams, "Current and previous state, timers and counters.", MachineStatus, fsm=False
+    ),
+    ActionSpec(
+        "orchestrator", "safe_stop", NoParams, "Go to safe_stop now, with the motors stopped.", MachineState, fsm=False
+    ),
 )
 
 CONDITIONS: tuple[ConditionSpec, ...] = (

@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 import contextlib
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 import zenoh
 from pydantic import BaseModel
 
 from schemas import keys
+from schemas.catalog import ActionSpec, Result
 from schemas.messages import ActionErrorCode, ActionReply, ActionRequest, LockstepNote, RegistryReply
 from services.common.codec import DecodeError, decode, encode
 from services.common.errors import ActionFailed, ActionUnavailable
+
+R = TypeVar("R", bound=Result)
 
 
 class Stepper(Protocol):
@@ -91,6 +94,14 @@ class ServiceClient:
         if not ok or not reply.ok:
             raise ActionFailed(reply)
         return reply
+
+    def run(self, spec: ActionSpec, result: type[R], params: BaseModel | None = None, *, timeout_s: float = 2.0) -> R:
+        """Run the catalog action ``spec``; its ``result`` model (the catalog's), read from the reply.
+        ``ActionFailed`` carries one of ``spec.errors`` or a generic code."""
+        if spec.result is not result:
+            raise TypeError(f"{spec.service}/{spec.name} answers {spec.result.__name__}, not {result.__name__}")
+        reply = self.call(spec.service, spec.name, params, timeout_s=timeout_s)
+        return result.model_validate(reply.result)
 
     def registry(self, service: str, *, timeout_s: float = 2.0) -> RegistryReply:
         """The registry of ``service``; ``ActionUnavailable`` if it does not answer."""

@@ -182,8 +182,10 @@ class ConditionPublisher:
 class _Action:
     name: str
     params_model: type[BaseModel]
-    handler: Callable[[Any], dict[str, JsonValue] | None]
+    handler: Callable[[Any], Any]
     description: str
+    spec: catalog.ActionSpec | None = None
+    """The catalog entry (``serve``): the handler returns its result model and fails with its codes."""
 
 
 class Node:
@@ -525,22 +527,25 @@ class Node:
     def action(
         self,
         name: str,
-        handler: Callable[[Any], dict[str, JsonValue] | None],
+        handler: Callable[[Any], Any],
         *,
         params: type[BaseModel] = EmptyParams,
         description: str,
+        spec: catalog.ActionSpec | None = None,
     ) -> None:
-        """Serve ``<service>/action/<name>``: ``handler(params)`` returns a result dict or raises ActionError."""
+        """Serve ``<service>/action/<name>``: ``handler(params)`` returns a result dict (with ``spec``: the catalog's
+        result model) or raises ActionError."""
         if name in self._actions:
             raise ValueError(f"action {name} declared twice")
         key = self.key(keys.ACTION, service=self.name, name=name)
-        self._actions[name] = _Action(name, params, handler, description)
+        self._actions[name] = _Action(name, params, handler, description, spec)
         self._declared.append(self.session.declare_queryable(key, self._enqueue_query))
 
-    def serve(self, name: str, handler: Callable[[Any], dict[str, JsonValue] | None]) -> None:
-        """Serve this module's catalog action ``name`` (its parameters and description from ``schemas.catalog``)."""
+    def serve(self, name: str, handler: Callable[[Any], catalog.Result]) -> None:
+        """Serve this module's catalog action ``name``: its parameters, description, result model and error codes
+        from ``schemas.catalog``. ``handler`` returns the result model; it fails with one of the action's codes."""
         spec = catalog.action(self.name, name)
-        self.action(name, handler, params=spec.params, description=spec.description)
+        self.action(name, handler, params=spec.params, description=spec.description, spec=spec)
 
     def raises(self, name: str) -> ConditionPublisher:
         """Declare this module's catalog condition ``name``."""
@@ -657,8 +662,11 @@ class Node:
             self.counters.add(f"rejected.action.{name}")
             return fail(ActionErrorCode.INVALID_PARAMS.value, _sentence(error))
         try:
-            result = action.handler(params) or {}
+            result = self._result(action, action.handler(params))
         except ActionError as error:
+            if action.spec is not None and not _declared(action.spec, error.code):
+                self.counters.add(f"actions.{name}.undeclared_code")
+                log.error("action %s failed with %s, which the catalog does not declare for it", name, error.code)
             return fail(error.code, str(error))
         except Exception as error:
             log.exception("action %s failed", name)
@@ -666,6 +674,15 @@ class Node:
             return fail(ActionErrorCode.FAILED.value, f"internal error: {error!r}")
         self.counters.add(f"actions.{name}.ok")
         return ActionReply(service=self.name, action=name, ok=True, result=result)
+
+    @staticmethod
+    def _result(action: _Action, result: Any) -> dict[str, JsonValue]:
+        if action.spec is None:
+            return result or {}
+        if not isinstance(result, action.spec.result):
+            raise TypeError(f"{action.name} returned {type(result).__name__}, not {action.spec.result.__name__}")
+        dumped: dict[str, JsonValue] = result.model_dump(mode="json")
+        return dumped
 
     # ------------------------------------------------------------------ health and running
 
@@ -782,6 +799,11 @@ class Node:
         self._declared.clear()
         if self._own_session:
             self.session.close()
+
+
+def _declared(spec: catalog.ActionSpec, code: str) -> bool:
+    """Whether an action may fail with ``code``: one of its catalog codes, or a generic one."""
+    return code in spec.errors or code in {c.value for c in ActionErrorCode}
 
 
 def _safe_name(name: str) -> str:

@@ -19,7 +19,8 @@ from typing import Any
 
 import zenoh
 
-from schemas import keys
+from schemas import catalog, keys
+from schemas.catalog import SimStatus
 from schemas.messages import FsmState, RefereeReport
 from services.common.codec import DecodeError, decode
 from services.common.geomap import load_course
@@ -155,8 +156,8 @@ def run(
                 reason = f"the wall-clock timeout ({timeout_s:g} s) passed"
                 break
             time.sleep(0.2)
-        status = launcher.client.call("simulator", "status", timeout_s=5.0).result
-        final = RefereeReport.model_validate({**status["referee"], "header": {"stamp_ns": 0}})  # type: ignore[dict-item]
+        status = launcher.client.run(catalog.action("simulator", "status"), SimStatus, timeout_s=5.0)
+        final = RefereeReport.model_validate({**status.referee, "header": {"stamp_ns": 0}})
         cpu = launcher.cpu_seconds()
     finally:
         for subscriber in subscribers:

@@ -17,11 +17,10 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from pydantic import JsonValue
 
 from schemas import keys
 from schemas.base import Quaternion, Vector3
-from schemas.catalog import SelectFilter, SetOrigin
+from schemas.catalog import FilterSelected, LocalizationFailure, Origin, Reset, SelectFilter, SetOrigin
 from schemas.files import GeoPoint
 from schemas.messages import GpsFix, PoseWithCovariance
 from schemas.robot import Drive
@@ -167,7 +166,7 @@ class Localization:
 
     # ------------------------------------------------------------------ actions
 
-    def set_origin(self, params: SetOrigin) -> dict[str, JsonValue]:
+    def set_origin(self, params: SetOrigin) -> Origin:
         """Define the coordinate system origin; with a map, the robot must be inside it."""
         with self.lock:
             fix = self.last_fix
@@ -180,28 +179,33 @@ class Localization:
                     latitude_deg=fix.latitude_deg, longitude_deg=fix.longitude_deg, altitude_m=fix.altitude_m
                 )
             else:
-                raise ActionError("no GPS fix yet and no origin given", code="no_fix")
+                raise ActionError("no GPS fix yet and no origin given", code=LocalizationFailure.NO_FIX)
             if self.geomap is not None:
                 if fix is None:
-                    raise ActionError("no GPS fix yet: cannot check the robot is inside the map", code="no_fix")
+                    raise ActionError(
+                        "no GPS fix yet: cannot check the robot is inside the map", code=LocalizationFailure.NO_FIX
+                    )
                 east, north = LocalTangent.at(origin).to_enu(fix.latitude_deg, fix.longitude_deg)
                 if not self.geomap.contains_enu(east, north):
-                    raise ActionError(f"the robot ({east:.1f}, {north:.1f}) m is outside the map", code="outside_map")
+                    raise ActionError(
+                        f"the robot ({east:.1f}, {north:.1f}) m is outside the map",
+                        code=LocalizationFailure.OUTSIDE_MAP,
+                    )
             if origin != self.origin:
                 self.origin, self.tangent = origin, LocalTangent.at(origin)
                 self.estimator.reset()
         self.origin_set.publish(True)
-        return {"latitude_deg": origin.latitude_deg, "longitude_deg": origin.longitude_deg}
+        return Origin(latitude_deg=origin.latitude_deg, longitude_deg=origin.longitude_deg)
 
-    def reset(self, _params: Any) -> dict[str, JsonValue]:
+    def reset(self, _params: Any) -> Reset:
         with self.lock:
             self.estimator.reset()
-        return {"reset": True}
+        return Reset(reset=True)
 
-    def select_filter(self, params: SelectFilter) -> dict[str, JsonValue]:
+    def select_filter(self, params: SelectFilter) -> FilterSelected:
         with self.lock:
             self.estimator.select(type(self.estimator.kind)(params.filter))
-        return {"filter": params.filter}
+        return FilterSelected(filter=params.filter)
 
 
 def build(node: Node, settings: LocalizationSettings) -> None:

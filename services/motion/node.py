@@ -16,10 +16,20 @@ from collections.abc import Sequence
 from typing import Any
 
 import zenoh
-from pydantic import JsonValue
 
-from schemas import keys
-from schemas.catalog import BackUp, SetSpeed, Speed
+from schemas import catalog, keys
+from schemas.catalog import (
+    AddObstacle,
+    BackingUp,
+    BackUp,
+    Following,
+    MotionFailure,
+    MotionMode,
+    ObstacleAdded,
+    SetSpeed,
+    Speed,
+    SpeedSet,
+)
 from schemas.messages import Bumper, EStop, PoseWithCovariance, Route, SonarScan, TargetTrack, WheelSpeedCommand
 from schemas.robot import RobotDescription
 from services.common.errors import ActionError, ActionFailed, ActionUnavailable
@@ -215,8 +225,9 @@ class Motion:
             except queue.Empty:
                 continue
             try:
-                client.call("planner", "add_obstacle", {"x_m": x, "y_m": y, "radius_m": REPORT_RADIUS_M}, timeout_s=5.0)
-                self.node.counters.add("obstacles_reported")
+                obstacle = AddObstacle(x_m=x, y_m=y, radius_m=REPORT_RADIUS_M)
+                outcome = client.run(catalog.action("planner", "add_obstacle"), ObstacleAdded, obstacle, timeout_s=5.0)
+                self.node.counters.add("obstacles_reported" if outcome.added else "obstacles_not_added")
             except (ActionFailed, ActionUnavailable) as error:
                 self.node.counters.add("obstacle_reports_failed")
                 log.warning("could not report the obstacle at (%.1f, %.1f): %s", x, y, error)
@@ -225,7 +236,7 @@ class Motion:
 
     # ------------------------------------------------------------------ actions
 
-    def follow_route(self, params: Speed) -> dict[str, JsonValue]:
+    def follow_route(self, params: Speed) -> Following:
         self.conditions["route_done"].publish(False)
         # the distance from the old route no longer holds: without this, the FSM's strayed rule that sent it to
         # plan again fires again as the new route is taken, and again, in a loop within one step
@@ -234,41 +245,41 @@ class Motion:
         self._forget_target()
         with self.lock:
             if self.estop:
-                raise ActionError("the e-stop is engaged", code="estop")
+                raise ActionError("the e-stop is engaged", code=MotionFailure.ESTOP)
             try:
                 self.core.follow(self.pose, params.speed_mps)
             except ValueError as error:
-                raise ActionError(str(error), code="no_route") from None
-            return {"segments": len(self.core.route) - 1, "speed_mps": self.core.cruise}
+                raise ActionError(str(error), code=MotionFailure.NO_ROUTE) from None
+            return Following(segments=len(self.core.route) - 1, speed_mps=self.core.cruise)
 
-    def stop(self, _params: Any) -> dict[str, JsonValue]:
+    def stop(self, _params: Any) -> MotionMode:
         with self.lock:
             self.core.stop()
         self.publish_zero()
-        return {"mode": "idle"}
+        return MotionMode(mode="idle")
 
-    def approach_target(self, params: Speed) -> dict[str, JsonValue]:
+    def approach_target(self, params: Speed) -> MotionMode:
         with self.lock:
             if self.estop:
-                raise ActionError("the e-stop is engaged", code="estop")
+                raise ActionError("the e-stop is engaged", code=MotionFailure.ESTOP)
             self.core.approach(params.speed_mps)
-        return {"mode": "approach"}
+        return MotionMode(mode="approach")
 
-    def back_up(self, params: BackUp) -> dict[str, JsonValue]:
+    def back_up(self, params: BackUp) -> BackingUp:
         self.conditions["backed_up"].publish(False)
         with self.lock:
             if self.estop:
-                raise ActionError("the e-stop is engaged", code="estop")
+                raise ActionError("the e-stop is engaged", code=MotionFailure.ESTOP)
             try:
                 self.core.back_up(self.pose, params.distance_m, params.speed_mps, self.now_s())
             except ValueError as error:
-                raise ActionError(str(error), code="no_pose") from None
-        return {"mode": "back_up", "distance_m": params.distance_m}
+                raise ActionError(str(error), code=MotionFailure.NO_POSE) from None
+        return BackingUp(mode="back_up", distance_m=params.distance_m)
 
-    def set_speed(self, params: SetSpeed) -> dict[str, JsonValue]:
+    def set_speed(self, params: SetSpeed) -> SpeedSet:
         with self.lock:
             self.core.cruise = params.speed_mps
-        return {"speed_mps": params.speed_mps}
+        return SpeedSet(speed_mps=params.speed_mps)
 
 
 def build(node: Node, settings: MotionSettings) -> None:

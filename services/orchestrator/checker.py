@@ -44,7 +44,7 @@ class Library:
     def offline(cls) -> Library:
         """The library of ``schemas.catalog`` and the built-ins."""
         library = cls()
-        for spec in ACTIONS:
+        for spec in (a for a in ACTIONS if a.fsm):
             library.actions[(spec.service, spec.name)] = spec.params.model_json_schema()
         for cond in CONDITIONS:
             library.conditions[(cond.service, cond.name)] = cond.params.model_json_schema()

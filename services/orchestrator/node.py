@@ -20,10 +20,9 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import zenoh
-from pydantic import Field, JsonValue
 
 from schemas import keys
-from schemas.catalog import CONDITIONS, Params
+from schemas.catalog import CONDITIONS, MachineState, MachineStatus, OrchestratorFailure, Params, Resume
 from schemas.messages import Buttons, ConditionEvent, EStop, FsmState, FsmTransition
 from services.common.client import ServiceClient
 from services.common.errors import ActionError, ActionFailed, ActionUnavailable, StartupError
@@ -40,16 +39,10 @@ NAME = "orchestrator"
 log = logging.getLogger(__name__)
 
 
-class ResumeParams(Params):
-    """Leave safe_stop."""
-
-    state: str | None = Field(default=None, max_length=64, description="default: the interrupted state")
-
-
 class NotReady(ActionError):
     """The modules the file needs did not come up, or their registries refuse the file."""
 
-    code = "modules_not_ready"
+    code = OrchestratorFailure.MODULES_NOT_READY
 
 
 def condition_defaults() -> dict[tuple[str, str], dict[str, Any]]:
@@ -361,33 +354,36 @@ def build(node: Node, settings: OrchestratorSettings) -> None:
     node.every(table.tick_period_s, orchestrator.tick, name="tick")
     node.idle_when(orchestrator.idle)
 
-    def resume(params: ResumeParams) -> dict[str, JsonValue]:
+    def resume(params: Resume) -> MachineState:
         if orchestrator.machine.state != SAFE_STOP:
-            raise ActionError(f"the machine is in {orchestrator.machine.state}, not in safe_stop", code="not_stopped")
+            raise ActionError(
+                f"the machine is in {orchestrator.machine.state}, not in safe_stop",
+                code=OrchestratorFailure.NOT_STOPPED,
+            )
         done: queue.Queue[Exception | None] = queue.Queue()
         orchestrator.events.put(("resume", (params.state, done)))
         outcome = done.get(timeout=5.0)
         if outcome is not None:
-            raise ActionError(str(outcome), code="bad_state")
-        return {"state": orchestrator.machine.state}
+            raise ActionError(str(outcome), code=OrchestratorFailure.BAD_STATE)
+        return MachineState(state=orchestrator.machine.state)
 
-    def state(_params: Params) -> dict[str, JsonValue]:
+    def state(_params: Params) -> MachineStatus:
         machine = orchestrator.machine
-        return {
-            "state": machine.state,
-            "last_state": machine.last_state,
-            "mission": spec.path,
-            "timers": dict(machine.timers),
-            "counters": dict(machine.counters),
-        }
+        return MachineStatus(
+            state=machine.state,
+            last_state=machine.last_state,
+            mission=spec.path,
+            timers=dict(machine.timers),
+            counters=dict(machine.counters),
+        )
 
-    def stop(_params: Params) -> dict[str, JsonValue]:
+    def stop(_params: Params) -> MachineState:
         orchestrator.events.put(("safe_stop", "safe stop requested by an operator"))
-        return {"state": SAFE_STOP}
+        return MachineState(state=SAFE_STOP)
 
-    node.action("resume", resume, params=ResumeParams, description="Leave safe_stop (to a state, or where it was).")
-    node.action("state", state, description="Current and previous state, timers and counters.")
-    node.action("safe_stop", stop, description="Go to safe_stop now, with the motors stopped.")
+    node.serve("resume", resume)
+    node.serve("state", state)
+    node.serve("safe_stop", stop)
     node.worker(orchestrator.loop, name="fsm")
     log.info("mission %s: %d states, initial %s", table.fsm, len(spec.states), spec.initial)
 

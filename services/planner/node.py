@@ -19,11 +19,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pydantic import JsonValue
-
 from schemas import keys
 from schemas.base import Point2
-from schemas.catalog import AddObstacle, PlanRoute, SetMap
+from schemas.catalog import (
+    AddObstacle,
+    ConeDone,
+    ConeSkipped,
+    MapLoaded,
+    ObstacleAdded,
+    ObstaclesCleared,
+    Planned,
+    PlannerFailure,
+    PlanRoute,
+    SetMap,
+)
 from schemas.files import GeoPoint, Mission, load_mission
 from schemas.messages import PoseWithCovariance, Route, Segment, SonarScan
 from schemas.robot import RobotDescription
@@ -44,11 +53,11 @@ log = logging.getLogger(__name__)
 
 
 class NoPose(ActionError):
-    code = "no_pose"
+    code = PlannerFailure.NO_POSE
 
 
 class UnknownCone(ActionError):
-    code = "unknown_cone"
+    code = PlannerFailure.UNKNOWN_CONE
 
 
 @dataclass
@@ -175,7 +184,7 @@ class Planner:
             self.node.counters.add("plans_past_old_marks")
         return result
 
-    def plan_to(self, name: str | None, goal: Point) -> dict[str, JsonValue]:
+    def plan_to(self, name: str | None, goal: Point) -> Planned:
         self.route_ready.publish(False)
         self.goal = (name, goal)
         start = self.start_point()
@@ -204,9 +213,9 @@ class Planner:
         self.route_ready.publish(True, values={"length_m": round(result.length_m, 2)})
         log.info("route to %s: %.1f m, %d segments, %.0f ms", name or goal, result.length_m, len(segments),
                  1000 * (result.solve_s + result.simplify_s))  # fmt: skip
-        return {"goal": name, "length_m": result.length_m, "segments": len(segments), "planner": result.planner}
+        return Planned(goal=name, length_m=result.length_m, segments=len(segments), planner=result.planner)
 
-    def plan_route(self, params: PlanRoute) -> dict[str, JsonValue]:
+    def plan_route(self, params: PlanRoute) -> Planned:
         with self.lock:
             if params.x_m is not None and params.y_m is not None:
                 return self.plan_to(None, (params.x_m, params.y_m))
@@ -220,38 +229,38 @@ class Planner:
                 name = self.mission.next_cone()
                 if name is None:
                     self.complete.publish(True)
-                    raise ActionError("every cone of the order is done", code="mission_complete")
+                    raise ActionError("every cone of the order is done", code=PlannerFailure.MISSION_COMPLETE)
             assert name is not None
             return self.plan_to(name, targets[name].position)
 
-    def replan(self, _params: Any) -> dict[str, JsonValue]:
+    def replan(self, _params: Any) -> Planned:
         with self.lock:
             if self.goal is None:
-                raise ActionError("nothing to replan: no goal yet", code="no_goal")
+                raise ActionError("nothing to replan: no goal yet", code=PlannerFailure.NO_GOAL)
             return self.plan_to(*self.goal)
 
-    def add_obstacle(self, params: AddObstacle) -> dict[str, JsonValue]:
+    def add_obstacle(self, params: AddObstacle) -> ObstacleAdded:
         for target in self.mission.targets:
             if math.dist((params.x_m, params.y_m), target.position) <= CONE_CLEARANCE_M:
                 self.node.counters.add("obstacles_ignored_at_cones")
-                return {"added": False, "replanned": False, "reason": f"the sonar met cone {target.name}"}
+                return ObstacleAdded(added=False, replanned=False, reason=f"the sonar met cone {target.name}")
         with self.lock:
             if not self.costmap.add_obstacle(params.x_m, params.y_m, params.radius_m, self.now_s()):
-                raise ActionError(f"({params.x_m:.1f}, {params.y_m:.1f}) m is off the map", code="off_map")
+                raise ActionError(f"({params.x_m:.1f}, {params.y_m:.1f}) m is off the map", code=PlannerFailure.OFF_MAP)
             self.node.counters.add("obstacles_added")
             if self.route and all(self.costmap.segment_free(a, b) for a, b in itertools.pairwise(self.route)):
                 # the route still clears it (a post of the gate the route goes through, seen a little off)
                 self.node.counters.add("obstacles_off_the_route")
-                return {"added": True, "replanned": False, "reason": "the route keeps clear of it"}
+                return ObstacleAdded(added=True, replanned=False, reason="the route keeps clear of it")
             if self.table.replan_on_obstacle and self.goal is not None:
                 try:
                     result = self.plan_to(*self.goal)
                 except PlanFailure as error:
-                    return {"added": True, "replanned": False, "code": error.code}
-                return {"added": True, "replanned": True, "length_m": result["length_m"]}
-        return {"added": True, "replanned": False}
+                    return ObstacleAdded(added=True, replanned=False, code=error.code)
+                return ObstacleAdded(added=True, replanned=True, length_m=result.length_m)
+        return ObstacleAdded(added=True, replanned=False)
 
-    def next_cone(self, _params: Any) -> dict[str, JsonValue]:
+    def next_cone(self, _params: Any) -> ConeDone:
         with self.lock:
             self.ensure_order()
             current = self.mission.next_cone()
@@ -259,37 +268,37 @@ class Planner:
                 self.mission.done.append(current)
             following = self.mission.next_cone()
             self.complete.update(following is None)
-            return {"done": current, "next": following}
+            return ConeDone(done=current, next=following)
 
-    def clear_obstacles(self, _params: Any) -> dict[str, JsonValue]:
+    def clear_obstacles(self, _params: Any) -> ObstaclesCleared:
         """Forget the local layer (a recovery: what the sonar saw may have been a person who walked on)."""
         with self.lock:
             marked = self.costmap.layer.marked()
             self.costmap.clear_local()
             self.node.counters.add("local_layer_cleared")
-            return {"cleared_marks": marked}
+            return ObstaclesCleared(cleared_marks=marked)
 
-    def skip_cone(self, _params: Any) -> dict[str, JsonValue]:
+    def skip_cone(self, _params: Any) -> ConeSkipped:
         """Give up the current cone of the order if it is a bonus cone; the destination is never skipped."""
         with self.lock:
             self.ensure_order()
             current = self.mission.next_cone()
             if current is None:
-                raise ActionError("every cone of the order is done", code="mission_complete")
+                raise ActionError("every cone of the order is done", code=PlannerFailure.MISSION_COMPLETE)
             target = next(t for t in self.mission.targets if t.name == current)
             if target.multiplier is None:
-                raise ActionError(f"{current} is the destination: it is never skipped", code="destination")
+                raise ActionError(f"{current} is the destination: it is never skipped", code=PlannerFailure.DESTINATION)
             self.mission.skipped.append(current)
             self.node.counters.add("cones_skipped")
             log.warning("skipping bonus cone %s", current)
-            return {"skipped": current, "next": self.mission.next_cone()}
+            return ConeSkipped(skipped=current, next=self.mission.next_cone())
 
-    def set_map(self, params: SetMap) -> dict[str, JsonValue]:
+    def set_map(self, params: SetMap) -> MapLoaded:
         with self.lock:
             geomap = load_map(Path(params.path), self.origin)
             self.costmap = costmap_for(self.table, self.rover.body, geomap)
             self.mission.order = None
-            return {"rows": geomap.shape[0], "cols": geomap.shape[1], "metres_per_pixel": geomap.metres_per_pixel}
+            return MapLoaded(rows=geomap.shape[0], cols=geomap.shape[1], metres_per_pixel=geomap.metres_per_pixel)
 
 
 def build(node: Node, settings: PlannerSettings) -> None:

@@ -54,6 +54,7 @@ from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
 
+from schemas.catalog import PlannerFailure
 from services.common.errors import ActionError
 from services.planner.costmap import CostMap
 
@@ -85,23 +86,23 @@ GOAL_BIAS = 0.2
 class PlanFailure(ActionError):
     """A planning failure; ``code`` says which."""
 
-    code = "no_path"
+    code: str = PlannerFailure.NO_PATH
 
 
 class StartInObstacle(PlanFailure):
-    code = "start_in_obstacle"
+    code = PlannerFailure.START_IN_OBSTACLE
 
 
 class GoalInObstacle(PlanFailure):
-    code = "goal_in_obstacle"
+    code = PlannerFailure.GOAL_IN_OBSTACLE
 
 
 class NoPath(PlanFailure):
-    code = "no_path"
+    code = PlannerFailure.NO_PATH
 
 
 class Timeout(PlanFailure):
-    code = "timeout"
+    code = PlannerFailure.TIMEOUT
 
 
 @dataclass

@@ -24,6 +24,7 @@ import numpy as np
 
 from schemas import keys
 from schemas.base import FRAME_BASE, Header, Vector3
+from schemas.catalog import SimStatus
 from schemas.files import Course
 from schemas.keys import KeySpec
 from schemas.messages import Bumper, Buttons, Clock, GroundTruth, SonarScan
@@ -273,15 +274,15 @@ class Simulation:
             beam_width_rad=sonar.beam_width_rad,
         )
 
-    def status(self, *, paused: bool) -> dict[str, Any]:
+    def status(self, *, paused: bool) -> SimStatus:
         """The reply of the simulator's ``status`` action: simulated time, course, the referee's report."""
         report = self.referee.report(stamp_ns=self.t_ns, t_s=self.t_s)
-        return {
-            "sim_time_s": self.t_s,
-            "paused": paused,
-            "course": self.course.name,
-            "referee": report.model_dump(mode="json", exclude={"header"}),
-        }
+        return SimStatus(
+            sim_time_s=self.t_s,
+            paused=paused,
+            course=self.course.name,
+            referee=report.model_dump(mode="json", exclude={"header"}),
+        )
 
     def ground_truth(self) -> GroundTruth:
         """The true state now (simulation-only key)."""

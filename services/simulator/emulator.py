@@ -40,10 +40,10 @@ from pathlib import Path
 from typing import Any
 
 import pynmea2
-from pydantic import BaseModel, Field, JsonValue
+from pydantic import BaseModel, Field
 
 from schemas import keys
-from schemas.catalog import Press
+from schemas.catalog import Press, Pressed, SimStatus
 from schemas.messages import GpsFix, Imu, SonarScan
 from schemas.robot import RobotDescription
 from services.common.geomap import load_course
@@ -414,12 +414,12 @@ def build(node: Node, settings: EmulatorSettings) -> None:
     publishers = {spec.template: node.publisher(spec) for spec in (keys.REFEREE, keys.GROUND_TRUTH)}
     hardware.publish = lambda output: publishers[output.spec.template].put(output.message)
 
-    def press(params: Press) -> dict[str, JsonValue]:
+    def press(params: Press) -> Pressed:
         with hardware.lock:
             hardware.pending_press.append(params.button)
-        return {"button": params.button, "sim_time_s": hardware.sim.t_s}
+        return Pressed(button=params.button, sim_time_s=hardware.sim.t_s)
 
-    def status(_params: BaseModel) -> dict[str, JsonValue]:
+    def status(_params: BaseModel) -> SimStatus:
         with hardware.lock:
             return hardware.sim.status(paused=False)
 

@@ -15,11 +15,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, JsonValue
+from pydantic import BaseModel
 
 from schemas import keys
 from schemas.base import Header
-from schemas.catalog import Press
+from schemas.catalog import Press, Pressed, SimStatus, SimTime, SimulatorFailure
 from schemas.messages import Clock, StepDone
 from services.common.errors import ActionError
 from services.common.geomap import load_course
@@ -207,21 +207,21 @@ def build(node: Node, settings: SimulatorSettings) -> None:
     node.subscribe(keys.ESTOP, lambda message: runner.inbox.put(("estop", message)))
     node.subscribe(keys.STEP_DONE, runner.on_step_done, immediate=True)
 
-    def press(params: Press) -> dict[str, JsonValue]:
+    def press(params: Press) -> Pressed:
         runner.inbox.put(("press", params.button))
-        return {"button": params.button, "sim_time_s": sim.t_s}
+        return Pressed(button=params.button, sim_time_s=sim.t_s)
 
-    def pause(_params: BaseModel) -> dict[str, JsonValue]:
+    def pause(_params: BaseModel) -> SimTime:
         runner.paused.set()
-        return {"sim_time_s": sim.t_s}
+        return SimTime(sim_time_s=sim.t_s)
 
-    def resume(_params: BaseModel) -> dict[str, JsonValue]:
+    def resume(_params: BaseModel) -> SimTime:
         if not runner.paused.is_set():
-            raise ActionError("the simulation is not paused", code="not_paused")
+            raise ActionError("the simulation is not paused", code=SimulatorFailure.NOT_PAUSED)
         runner.paused.clear()
-        return {"sim_time_s": sim.t_s}
+        return SimTime(sim_time_s=sim.t_s)
 
-    def status(_params: BaseModel) -> dict[str, JsonValue]:
+    def status(_params: BaseModel) -> SimStatus:
         return sim.status(paused=runner.paused.is_set())
 
     node.serve("press", press)

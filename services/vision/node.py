@@ -19,10 +19,9 @@ from typing import Any
 
 import cv2
 import numpy as np
-from pydantic import JsonValue
 
 from schemas import keys
-from schemas.catalog import Search
+from schemas.catalog import Search, Searching
 from schemas.messages import Bumper, CameraFrameHeader, TargetTrack, WheelOdometry
 from schemas.robot import RobotDescription
 from services.common.kinematics import body_velocity
@@ -199,20 +198,20 @@ class Vision:
 
     # ------------------------------------------------------------------ actions
 
-    def search(self, params: Search) -> dict[str, JsonValue]:
+    def search(self, params: Search) -> Searching:
         with self.lock:
             self.active, self.cone = True, params.cone
             self.tracker.reset()
         self.lost.publish(False)
         self.visible.publish(False)
-        return {"searching": params.cone or "any cone"}
+        return Searching(searching=params.cone or "any cone")
 
-    def stop(self, _params: Any) -> dict[str, JsonValue]:
+    def stop(self, _params: Any) -> Searching:
         with self.lock:
             self.active = False
             self.tracker.reset()
         self.visible.publish(False)
-        return {"searching": None}
+        return Searching(searching=None)
 
 
 def build(node: Node, settings: VisionSettings) -> None:

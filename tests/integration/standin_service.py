@@ -42,7 +42,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     raise ActionError(f"{name} refused on purpose", code="standin_refusal")
                 return {"ok": True}
 
-            node.serve(spec.name, handler)
+            node.action(spec.name, handler, params=spec.params, description=spec.description)
         for condition in (c for c in CONDITIONS if c.service == own.name):
             node.raises(condition.name)
 

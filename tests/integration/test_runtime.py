@@ -6,16 +6,21 @@ import json
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
 import zenoh
 
-from schemas import keys
+from schemas import catalog, keys
 from schemas.base import Header
+from schemas.catalog import SimStatus, SimTime
 from schemas.messages import Clock, ConditionEvent, Health, WheelSpeedCommand
 from services.common.codec import decode, encode
-from services.common.errors import ActionFailed, ActionUnavailable
+from services.common.errors import ActionError, ActionFailed, ActionUnavailable
+from services.common.node import Node
+from services.common.settings import CommonSettings, ZenohSettings
+from services.simulator import INTERFACE as SIMULATOR
 from tests.integration.harness import ROOT, Hub, last_json, wait_for
 
 PROBE = "tests.integration.probe_service"
@@ -194,3 +199,34 @@ def test_a_late_subscriber_learns_the_conditions_within_a_health_period(hub: Hub
         wait_for(lambda: late, timeout_s=3, what="the condition, published again")
     event = decode(late[0][1], ConditionEvent)
     assert (event.condition, event.active, event.values) == ("commands_seen", True, {"count": 1})
+
+
+def test_catalog_actions_answer_their_result_model_and_declare_their_failures(hub: Hub) -> None:
+    """``Node.serve``: the handler returns the catalog's result model; a code the catalog does not list is counted."""
+    settings = CommonSettings(zenoh=ZenohSettings(connect=[hub.endpoint], listen=[]))
+    with Node("simulator", settings, interface=SIMULATOR) as node:
+        node.serve("pause", lambda _params: SimTime(sim_time_s=1.5))
+        node.serve("status", lambda _params: {"sim_time_s": 1.5})  # type: ignore[return-value]  # refused
+
+        def resume(_params: object) -> SimTime:
+            raise ActionError("not today", code="bogus")
+
+        node.serve("resume", resume)
+        runner = threading.Thread(target=node.run, kwargs={"install_signals": False}, daemon=True)
+        runner.start()
+        try:
+            hub.wait_alive("simulator")
+            paused = hub.client.run(catalog.action("simulator", "pause"), SimTime)
+            assert paused == SimTime(sim_time_s=1.5)
+            with pytest.raises(TypeError, match="answers SimTime"):
+                hub.client.run(catalog.action("simulator", "pause"), SimStatus)
+            with pytest.raises(ActionFailed) as wrong:
+                hub.client.run(catalog.action("simulator", "status"), SimStatus)
+            assert wrong.value.code == "failed" and "not SimStatus" in wrong.value.reply.message
+            with pytest.raises(ActionFailed) as undeclared:
+                hub.client.call("simulator", "resume")
+            assert undeclared.value.code == "bogus"
+            assert node.counters.snapshot().get("actions.resume.undeclared_code") == 1
+        finally:
+            node.stop()
+            runner.join(timeout=10)
