@@ -108,7 +108,7 @@ class SonarRing(_Table):
         return [mount.yaw_rad for mount in self.mounts]
 
 
-class Bumper(_Table):
+class ContactBar(_Table):
     """The front contact bar."""
 
     inset_m: float = Field(
@@ -138,7 +138,7 @@ class RobotDescription(_Table):
     drive: Drive = Field(default_factory=Drive)
     camera: CameraMount = Field(default_factory=CameraMount)
     sonar: SonarRing = Field(default_factory=SonarRing)
-    bumper: Bumper = Field(default_factory=Bumper)
+    bumper: ContactBar = Field(default_factory=ContactBar)
 
     @model_validator(mode="after")
     def _wheels_inside_the_body(self) -> Self:

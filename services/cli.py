@@ -134,7 +134,7 @@ def sim(
 
     from schemas.files import FileError  # noqa: PLC0415
     from services.launch.profile import load_profile  # noqa: PLC0415
-    from services.launch.simrun import Progress, result_json, steps_in_lockstep  # noqa: PLC0415
+    from services.launch.simrun import RunProgress, result_json, steps_in_lockstep  # noqa: PLC0415
     from services.launch.simrun import run as run_sim  # noqa: PLC0415
     from services.simulator.settings import BUILTIN_COURSE  # noqa: PLC0415
 
@@ -152,7 +152,7 @@ def sim(
     def echo(name: str, colour: str, line: str) -> None:
         errors.print(f"[{colour}]{name:>12s}[/{colour}] {line}", markup=True, highlight=False)
 
-    def show(p: Progress) -> None:
+    def show(p: RunProgress) -> None:
         touched = [c.name for c in p.referee.cones if c.touched] if p.referee else []
         status_line.update(
             f"sim {p.sim_time_s:6.1f} s | {p.state:<20s} | cones touched: {', '.join(touched) or 'none'}"
@@ -525,11 +525,11 @@ def _vision_table(calibration: Path | None) -> Any:
 
 def _default_camera(fx: float | None) -> Any:
     """Intrinsics of an image whose labels give none: ``fx`` (or the simulated camera's field of view), centred."""
-    from services.vision.detector import Camera  # noqa: PLC0415
+    from services.vision.detector import PinholeCamera  # noqa: PLC0415
 
-    def camera(image: Any) -> Camera:
+    def camera(image: Any) -> PinholeCamera:
         focal = fx if fx is not None else 520.0 * image.width / 640.0
-        return Camera(image.width, image.height, focal, focal, image.width / 2, image.height / 2)
+        return PinholeCamera(image.width, image.height, focal, focal, image.width / 2, image.height / 2)
 
     return camera
 
@@ -554,7 +554,7 @@ def vision_detect(
     import numpy as np  # noqa: PLC0415
 
     from schemas.files import FileError  # noqa: PLC0415
-    from services.vision.detector import Camera, Detector  # noqa: PLC0415
+    from services.vision.detector import Detector, PinholeCamera  # noqa: PLC0415
 
     try:
         table = _vision_table(calibration)
@@ -566,7 +566,7 @@ def vision_detect(
         errors.print(f"[red]{image}: not a readable image[/red]")
         raise typer.Exit(1)
     rows, cols = frame.shape[:2]
-    camera = Camera(cols, rows, fx, fx, cols / 2, rows / 2)
+    camera = PinholeCamera(cols, rows, fx, fx, cols / 2, rows / 2)
     found = Detector(table).detect(np.asarray(frame, np.uint8), camera)
     for d in found:
         x, y, w, h = d.box

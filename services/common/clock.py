@@ -20,7 +20,7 @@ from services.common.kinematics import NS_PER_S
 log = logging.getLogger(__name__)
 
 
-class Clock(Protocol):
+class TimeSource(Protocol):
     """What a core or node may ask of time."""
 
     def now_ns(self) -> int:
@@ -115,7 +115,7 @@ class TimerSet:
     than firing in a burst.
     """
 
-    clock: Clock
+    clock: TimeSource
     timers: list[_Timer] = field(default_factory=list)
     errors: int = 0
     waiting_until_ns: int = -1

@@ -44,7 +44,7 @@ from schemas.messages import (
     StepDone,
 )
 from services.common.client import ServiceClient
-from services.common.clock import Clock, SimClock, TimerSet, WallClock
+from services.common.clock import SimClock, TimerSet, TimeSource, WallClock
 from services.common.codec import Counters, DecodeError, decode, encode
 from services.common.errors import ActionError
 from services.common.interface import Interface
@@ -81,7 +81,7 @@ class EmptyParams(BaseModel):
 
 
 @dataclass(frozen=True)
-class Frame:
+class CameraFrame:
     """A camera frame: the header model from the attachment and the JPEG bytes."""
 
     header: Model
@@ -212,7 +212,7 @@ class Node:
         self.stop_event = threading.Event()
         self._own_session = session is None
         self.session = session if session is not None else open_session(settings.zenoh)
-        self.clock: Clock = SimClock() if settings.clock.source == "sim" else WallClock()
+        self.clock: TimeSource = SimClock() if settings.clock.source == "sim" else WallClock()
         self.timers = TimerSet(self.clock)
         self._health_timers = TimerSet(WallClock())
         self._started_ns = time.monotonic_ns()
@@ -384,14 +384,14 @@ class Node:
                 if spec.encoding is Encoding.JPEG:
                     if sample.attachment is None:
                         raise DecodeError("camera frame without a header attachment")
-                    message: Any = Frame(decode(sample.attachment.to_bytes(), model), sample.payload.to_bytes())
+                    message: Any = CameraFrame(decode(sample.attachment.to_bytes(), model), sample.payload.to_bytes())
                 else:
                     message = decode(sample.payload.to_bytes(), model)
             except DecodeError as error:
                 self.counters.add(counter_rej)
                 self._warn_rejected(spec.template, str(error))
                 return None, None
-            stamped: Any = message.header if isinstance(message, Frame) else message
+            stamped: Any = message.header if isinstance(message, CameraFrame) else message
             header = getattr(stamped, "header", None)
             stamp: int = header.stamp_ns if header is not None else 0
             if in_order:

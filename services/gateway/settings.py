@@ -25,7 +25,7 @@ class SerialPorts(Section):
     reconnect_period_s: float = Field(default=0.5, gt=0.0, le=30.0, description="Retry period of a lost device.")
 
 
-class Drive(Section):
+class Watchdog(Section):
     """The speed loop's safety (the drive itself, its plant and MRAC gains are in the robot description)."""
 
     watchdog_timeout_s: float = Field(default=0.3, gt=0.01, le=5.0, description="Stale setpoints stop the motors.")
@@ -58,7 +58,7 @@ class CameraParams(Section):
     reopen_period_s: float = Field(default=1.0, gt=0.0, le=30.0)
 
 
-class Rates(Section):
+class GatewayRates(Section):
     """Rates of the keys the gateway decimates (the others follow their sensor), Hz."""
 
     wheels_hz: float = Field(default=50.0, gt=0.0, le=1000.0)
@@ -69,11 +69,11 @@ class GatewayTable(Section):
     """The robot's hardware."""
 
     ports: SerialPorts = Field(default_factory=SerialPorts)
-    drive: Drive = Field(default_factory=Drive)
+    drive: Watchdog = Field(default_factory=Watchdog)
     imu: ImuParams = Field(default_factory=ImuParams)
     gps: GpsParams = Field(default_factory=GpsParams)
     camera: CameraParams = Field(default_factory=CameraParams)
-    rates: Rates = Field(default_factory=Rates)
+    rates: GatewayRates = Field(default_factory=GatewayRates)
     use_camera: bool = Field(default=True, description="Open the camera (off for a bench test of the boards).")
 
 

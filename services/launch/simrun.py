@@ -32,7 +32,7 @@ FINAL_STATES = {"finish"}
 
 
 @dataclass
-class Progress:
+class RunProgress:
     """What the run looks like now (from the keys the test or user would watch)."""
 
     sim_time_s: float = 0.0
@@ -43,7 +43,7 @@ class Progress:
 
 
 @dataclass
-class Result:
+class RunResult:
     """The referee's result and where the run's files are."""
 
     course: str
@@ -70,7 +70,7 @@ class Result:
         return dict(self.__dict__)
 
 
-def _watch(session: zenoh.Session, robot: str, progress: Progress) -> list[Any]:
+def _watch(session: zenoh.Session, robot: str, progress: RunProgress) -> list[Any]:
     def on_state(sample: zenoh.Sample) -> None:
         try:
             state = decode(sample.payload.to_bytes(), FsmState)
@@ -105,12 +105,12 @@ def run(
     run_dir: Path,
     profile: str | Profile = "sim",
     echo: Callable[[str, str, str], None] | None = None,
-    on_progress: Callable[[Progress], None] | None = None,
+    on_progress: Callable[[RunProgress], None] | None = None,
     robot: str = "bruce",
     launcher_options: dict[str, Any] | None = None,
-    during: Callable[[Launcher, Progress], None] | None = None,
+    during: Callable[[Launcher, RunProgress], None] | None = None,
     lockstep: bool = False,
-) -> Result:
+) -> RunResult:
     """One simulated run; the referee's result. ``launcher_options`` go to the ``Launcher`` (its meeting point);
     ``during`` is called with the launcher and the progress every 0.2 s of the run (fault injection).
     ``lockstep``: the simulator steps only when every service has consumed the step and presses start itself,
@@ -123,7 +123,7 @@ def run(
                  "lockstep": "true" if lockstep else "false"}  # fmt: skip
     started = time.monotonic()
     launcher = Launcher(spec, variables, run_dir, robot=robot, echo=echo, **(launcher_options or {}))
-    progress = Progress()
+    progress = RunProgress()
     recorder: Recorder | None = None
     subscribers: list[Any] = []
     reason = "the mission finished"
@@ -167,7 +167,7 @@ def run(
         launcher.stop()
     report = final or progress.referee
     assert recorder is not None
-    return Result(
+    return RunResult(
         course=course_model.name,
         destination_touched=bool(report and report.destination_touched),
         elapsed_s=report.elapsed_s if report else 0.0,
@@ -196,5 +196,5 @@ def steps_in_lockstep(profile: Profile) -> bool:
     return any("{lockstep}" in text for text in texts)
 
 
-def result_json(result: Result) -> str:
+def result_json(result: RunResult) -> str:
     return json.dumps(result.as_json(), sort_keys=True)

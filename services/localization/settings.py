@@ -11,7 +11,7 @@ from schemas.messages import FilterKind
 from services.common.settings import CommonSettings, Section
 
 
-class Noise(Section):
+class FilterNoise(Section):
     """Process and measurement noise (1-sigma), and the initial uncertainty."""
 
     gyro_rps: float = Field(default=0.01, gt=0.0, description="Gyro noise, rad/s (drives the quaternion's Q).")
@@ -62,7 +62,7 @@ class LocalizationTable(Section):
     gps_timeout_s: float = Field(default=2.0, gt=0.0, le=60.0, description="No accepted fix this long: gps_lost.")
     valid_sigma_m: float = Field(default=3.0, gt=0.0, description="pose_valid while the horizontal sigma is below.")
     lost_sigma_m: float = Field(default=25.0, gt=0.0, description="Status 'lost' above this horizontal sigma.")
-    noise: Noise = Field(default_factory=Noise)
+    noise: FilterNoise = Field(default_factory=FilterNoise)
     gating: Gating = Field(default_factory=Gating)
 
 

@@ -18,7 +18,7 @@ Layers, as the paper stacks them:
 - Approach control (Eq. 13) from vision's distance and bearing, with a
   speed floor so the bumper reaches the cone, and a stop when the track is
   lost (no blind charge).
-- Output: Eq. 23, saturated together so the curvature is kept.
+- MotionCommand: Eq. 23, saturated together so the curvature is kept.
 
 Our choices where the paper is silent are in ``services/motion/README.md``.
 """
@@ -71,7 +71,7 @@ class Events:
 
 
 @dataclass
-class Output:
+class MotionCommand:
     """One step's command."""
 
     left_rps: float
@@ -317,7 +317,7 @@ class MotionCore:
         ahead = d.front_m + d.front_per_mps * max(0.0, self.last_v)
         return [d.side_m + (ahead - d.side_m) * max(0.0, math.cos(beta)) ** 2 for beta in angles]
 
-    def step(self, now_s: float, pose: Pose | None, dt: float) -> Output:
+    def step(self, now_s: float, pose: Pose | None, dt: float) -> MotionCommand:
         """Advance by ``dt``; the wheel speeds to command and what happened."""
         events = Events()
         v = omega = 0.0
@@ -336,7 +336,7 @@ class MotionCore:
         )
         left, right = saturate(left, right, self.table.max_wheel_rps)
         self.last_v, self.last_omega = v, omega
-        return Output(left, right, v, omega, events)
+        return MotionCommand(left, right, v, omega, events)
 
     def _dvz(self, now_s: float, pose: Pose, events: Events) -> tuple[float, float]:
         if self.sonar is None:

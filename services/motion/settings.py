@@ -7,7 +7,7 @@ from pydantic import Field
 from services.common.settings import CommonSettings, Section
 
 
-class Tracking(Section):
+class RouteTracking(Section):
     """Trajectory tracking (Eqs. 7-11)."""
 
     k1: float = Field(default=1.0, gt=0.0, description="K1 of Eq. 8, 1/s.")
@@ -85,7 +85,7 @@ class MotionTable(Section):
     goal_match_m: float = Field(
         default=4.0, gt=0.0, description="A tracked cone this near the route's end is the target (GPS and map error)."
     )
-    tracking: Tracking = Field(default_factory=Tracking)
+    tracking: RouteTracking = Field(default_factory=RouteTracking)
     dvz: Dvz = Field(default_factory=Dvz)
     approach: Approach = Field(default_factory=Approach)
 

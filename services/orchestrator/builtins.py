@@ -53,7 +53,7 @@ class Change(Params):
     next_state: str = Field(min_length=1, max_length=64)
 
 
-class ActionFailed(Params):
+class ActionFailedParams(Params):
     """An entry action of this state failed (optionally: which alias)."""
 
     action: str | None = Field(default=None, max_length=64)
@@ -72,7 +72,7 @@ BUILTIN_CONDITIONS: dict[str, tuple[type[Params], str]] = {
     "counter_at_least": (CounterAtLeast, "A named counter reached a value."),
     "start_pressed": (NoParams, "The start button (sensors/buttons)."),
     "stop_pressed": (NoParams, "The stop button (sensors/buttons)."),
-    "action_failed": (ActionFailed, "An entry action of the current state failed."),
+    "action_failed": (ActionFailedParams, "An entry action of the current state failed."),
 }
 CHANGE = "change"
 LAST_STATE = "last_state"

@@ -69,7 +69,7 @@ class ConeLabel:
     left_m: float
 
 
-class Camera:
+class Renderer:
     """Renders frames of a ``World`` from the rover's pose."""
 
     def __init__(

@@ -33,7 +33,7 @@ from services.common.geomap import GeoMap
 from services.common.kinematics import NS_PER_S, PlantParams, body_velocity
 from services.executive.controller import ExecutiveParams, SpeedController
 from services.executive.mrac import MracParams
-from services.simulator.camera import Camera
+from services.simulator.camera import Renderer
 from services.simulator.referee import Referee
 from services.simulator.sensors import EncoderModel, GpsModel, ImuModel
 from services.simulator.settings import SimulatorTable
@@ -93,7 +93,7 @@ class Simulation:
         self.frozen_jpeg: bytes | None = None
         use_camera = settings.camera if camera is None else camera
         self.camera = (
-            Camera(
+            Renderer(
                 self.world,
                 width_px=rover.camera.width_px,
                 height_px=rover.camera.height_px,

@@ -198,7 +198,7 @@ DRAW = {"campus": _campus, "sports": _sports, "open": _open, "competition": _com
 
 
 @dataclass
-class Grid:
+class SiteGrid:
     """The map's pixels as the rover's configuration space: free where the rover's centre may be."""
 
     geomap: GeoMap
@@ -207,7 +207,7 @@ class Grid:
     """Distance from each pixel to the nearest mapped obstacle, m."""
 
     @classmethod
-    def of(cls, geomap: GeoMap, grow_m: float) -> Grid:
+    def of(cls, geomap: GeoMap, grow_m: float) -> SiteGrid:
         blocked = geomap.obstacles().copy()
         blocked[0, :] = blocked[-1, :] = blocked[:, 0] = blocked[:, -1] = True  # off the map is not free
         distance = cv2.distanceTransform((~blocked).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
@@ -249,13 +249,13 @@ class Grid:
 class Legs:
     """Shortest paths between the start and every cone on a grid."""
 
-    grid: Grid
+    grid: SiteGrid
     points: list[tuple[float, float]]
     distance: NDArray[np.float64]
     predecessors: NDArray[np.int32]
 
     @classmethod
-    def between(cls, grid: Grid, points: list[tuple[float, float]]) -> Legs:
+    def between(cls, grid: SiteGrid, points: list[tuple[float, float]]) -> Legs:
         cells = [grid.cell(x, y) for x, y in points]
         cols = grid.free.shape[1]
         flat = [r * cols + c for r, c in cells]
@@ -309,7 +309,7 @@ def best_order(
 
 
 def _free_point(
-    rng: np.random.Generator, grid: Grid, reachable: NDArray[np.bool_], clearance_m: float, tries: int = 4000
+    rng: np.random.Generator, grid: SiteGrid, reachable: NDArray[np.bool_], clearance_m: float, tries: int = 4000
 ) -> tuple[float, float]:
     candidates = np.argwhere(reachable & (grid.clearance_m >= clearance_m))
     if len(candidates) == 0:
@@ -318,7 +318,7 @@ def _free_point(
     return grid.centre(int(row), int(col))
 
 
-def _reachable_from(grid: Grid, x: float, y: float) -> NDArray[np.bool_]:
+def _reachable_from(grid: SiteGrid, x: float, y: float) -> NDArray[np.bool_]:
     count, labels = cv2.connectedComponents(grid.free.astype(np.uint8), connectivity=8)
     row, col = grid.cell(x, y)
     label = labels[row, col]
@@ -397,7 +397,7 @@ def generate(
         x0, y0 = geodetic_to_enu(georef.origin.latitude_deg, georef.origin.longitude_deg, origin)
         geomap = GeoMap(georef, image, origin, x0, y0)
     grow = footprint_m()
-    grid = Grid.of(geomap, grow)
+    grid = SiteGrid.of(geomap, grow)
     for _attempt in range(50):
         try:
             return _draw_course(rng, kind, seed, name, origin, geomap, grid, image, georef, cruise_mps)
@@ -413,7 +413,7 @@ def _draw_course(
     name: str,
     origin: GeoPoint,
     geomap: GeoMap,
-    grid: Grid,
+    grid: SiteGrid,
     image: NDArray[np.uint8],
     georef: MapGeoreference,
     cruise_mps: float,
@@ -498,7 +498,7 @@ def _draw_course(
 
 def _place_hidden(
     rng: np.random.Generator,
-    grid: Grid,
+    grid: SiteGrid,
     path: list[tuple[float, float]],
     keep_clear: list[tuple[float, float]],
     reachable: NDArray[np.bool_],
@@ -527,7 +527,7 @@ def _place_hidden(
     return out
 
 
-def _stamp(mask: NDArray[np.bool_], grid: Grid, obstacle: CircleObstacle | PolygonObstacle) -> None:
+def _stamp(mask: NDArray[np.bool_], grid: SiteGrid, obstacle: CircleObstacle | PolygonObstacle) -> None:
     """Mark an obstacle, grown by the footprint, as not free."""
     mpp, grow = grid.geomap.metres_per_pixel, footprint_m()
     layer: NDArray[np.uint8] = np.zeros(mask.shape, np.uint8)
@@ -542,7 +542,7 @@ def _stamp(mask: NDArray[np.bool_], grid: Grid, obstacle: CircleObstacle | Polyg
     mask &= layer == 0
 
 
-def _all_connected(mask: NDArray[np.bool_], grid: Grid, points: list[tuple[float, float]]) -> bool:
+def _all_connected(mask: NDArray[np.bool_], grid: SiteGrid, points: list[tuple[float, float]]) -> bool:
     _count, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
     found = {int(labels[grid.cell(x, y)]) for x, y in points}
     return len(found) == 1 and 0 not in found

@@ -28,7 +28,7 @@ class Plants(Section):
     right: SideParams = Field(default_factory=lambda: SideParams(h=12.4, a=3.9))
 
 
-class Rates(Section):
+class SimRates(Section):
     """Publication rates, Hz of simulated time (the gateway's rates: the same keys must look alike)."""
 
     clock_hz: float = Field(default=100.0, gt=0.0, le=1000.0)
@@ -71,7 +71,7 @@ class SimulatorTable(Section):
     )
     plants: Plants = Field(default_factory=Plants)
     jpeg_quality: int = Field(default=80, ge=10, le=100, description="Camera frames' JPEG quality.")
-    rates: Rates = Field(default_factory=Rates)
+    rates: SimRates = Field(default_factory=SimRates)
 
     @model_validator(mode="after")
     def _rates_fit_the_step(self) -> Self:

@@ -137,7 +137,7 @@ def feed(estimator: Estimator, run: Run, kind: str, message: Any) -> float | Non
 
 
 @dataclass(frozen=True)
-class Figures:
+class FilterFigures:
     """What one filter achieved on one run."""
 
     filter: str
@@ -150,7 +150,9 @@ class Figures:
     step_us: float
 
 
-def evaluate(run: Run, kind: FilterKind, table: LocalizationTable | None = None, *, settle_s: float = 5.0) -> Figures:
+def evaluate(
+    run: Run, kind: FilterKind, table: LocalizationTable | None = None, *, settle_s: float = 5.0
+) -> FilterFigures:
     """Replay ``run`` through one filter and compare with ground truth."""
     table = (table or LocalizationTable()).model_copy(update={"filter": kind})
     estimator = Estimator(table, RobotDescription().drive, run.declination_deg)
@@ -192,7 +194,7 @@ def evaluate(run: Run, kind: FilterKind, table: LocalizationTable | None = None,
         d_start = next(d for t, d in travelled if t >= start)
         d_end = next(d for t, d in travelled if t >= end)
         growth = max(0.0, e_end - e_start) / max(d_end - d_start, 1e-9)
-    return Figures(
+    return FilterFigures(
         filter=kind.value,
         rmse_m=float(np.sqrt(np.mean(np.square(settled)))),
         final_error_m=errors[-1][1],

@@ -31,11 +31,11 @@ import numpy as np
 
 from schemas.robot import RobotDescription
 from services.common.geomap import load_course
-from services.simulator.camera import Camera as Renderer
+from services.simulator.camera import Renderer
 from services.simulator.looks import DISTRACTORS, LIGHTINGS, Look, random_look, random_prop
 from services.simulator.settings import COURSES, SimulatorTable
 from services.simulator.world import World
-from services.vision.detector import Camera
+from services.vision.detector import PinholeCamera
 from services.vision.labels import LabelledCone, LabelledImage, LabelledSet
 from services.vision.labels import write as write_labels
 
@@ -46,8 +46,8 @@ HELD_OUT_SEED = 1000
 SPLITS = {"tuning": TUNING_SEED, "held-out": HELD_OUT_SEED}
 
 
-def camera_of(renderer: Renderer) -> Camera:
-    return Camera(
+def camera_of(renderer: Renderer) -> PinholeCamera:
+    return PinholeCamera(
         renderer.width, renderer.height, renderer.fx, renderer.fy, renderer.cx, renderer.cy, renderer.mount_height_m
     )
 

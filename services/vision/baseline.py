@@ -14,13 +14,13 @@ import math
 import cv2
 import numpy as np
 
-from services.vision.detector import Camera, Detection, Image
+from services.vision.detector import Detection, Image, PinholeCamera
 
 KERNEL = np.ones((3, 3), np.uint8)
 CONE_HEIGHT_M = 0.457
 
 
-def detect_hsv(bgr: Image, camera: Camera) -> list[Detection]:
+def detect_hsv(bgr: Image, camera: PinholeCamera) -> list[Detection]:
     """Cones by colour threshold and contour boxes, nearest first."""
     hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)
     low = cv2.inRange(hsv, (0, 90, 40), (22, 255, 255))

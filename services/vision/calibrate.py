@@ -43,7 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from schemas.files import FileError
-from services.vision.detector import Camera, Detector
+from services.vision.detector import Detector, PinholeCamera
 from services.vision.evaluate import MATCH_IOU, iou
 from services.vision.labels import LabelledImage
 from services.vision.settings import Bounds, Similarity, VisionTable
@@ -94,7 +94,7 @@ def _cone_mask(box: tuple[float, float, float, float], shape: tuple[int, int]) -
 
 def colour_samples(
     images: Iterable[LabelledImage], detector: Detector, *, seed: int = 0,
-    progress: Callable[[int], None] | None = None, camera: Callable[[LabelledImage], Camera] | None = None,
+    progress: Callable[[int], None] | None = None, camera: Callable[[LabelledImage], PinholeCamera] | None = None,
 ) -> tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.float32]]:  # fmt: skip
     """(cone pixels, background pixels, in the detector's Lab, N x 3 each; each cone pixel's weight).
 
@@ -245,7 +245,7 @@ def _similarity(bounds: NDArray[np.float64]) -> Similarity:
 
 
 def pairs_from_labels(
-    images: Iterable[LabelledImage], table: VisionTable, camera: Callable[[LabelledImage], Camera],
+    images: Iterable[LabelledImage], table: VisionTable, camera: Callable[[LabelledImage], PinholeCamera],
 ) -> list[Pair]:  # fmt: skip
     """A pair for every labelled cone with a distance that the uncorrected detector finds (by the eval's match)."""
     identity = (0.0, 1.0, 0.0)

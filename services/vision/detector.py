@@ -80,7 +80,7 @@ CHROMA_L_REF = 128.0
 
 
 @dataclass(frozen=True)
-class Camera:
+class PinholeCamera:
     """Pinhole intrinsics of the frames (from ``CameraFrameHeader``)."""
 
     width: int
@@ -141,10 +141,10 @@ class Verdict:
 
 
 @dataclass(frozen=True)
-class Frame:
+class SearchedImage:
     """What judging a segment needs to know of the image it came from."""
 
-    camera: Camera
+    camera: PinholeCamera
     image: NDArray[np.uint8]
     """The searched part of the frame, unprocessed (scaled like ``lab``)."""
     lab: NDArray[np.uint8]
@@ -158,7 +158,7 @@ class Frame:
 
 
 @dataclass
-class Segment:
+class Region:
     """A grown region: its pixel coordinates in the processed image."""
 
     ys: NDArray[np.intp]
@@ -244,7 +244,7 @@ class Detector:
         la = np.take(self.table_la, rows | lab[..., 1])
         return np.asarray(cv2.multiply(la, np.take(self.table_b, rows | lab[..., 2])), np.float32)
 
-    def segments(self, lab: Image, similarity: NDArray[np.float32]) -> list[Segment]:
+    def segments(self, lab: Image, similarity: NDArray[np.float32]) -> list[Region]:
         """Steps 4 and 5: seeds, then region growing from one seed of each seed group."""
         seg = self.table.segmentation
         seeds = (similarity > seg.t_h).astype(np.uint8)
@@ -293,10 +293,10 @@ class Detector:
         for value, (rx, ry, rw, rh) in zip(grown, rects, strict=True):
             ys, xs = np.nonzero(inner[ry : ry + rh, rx : rx + rw] == value)
             if len(ys) >= seg.min_pixels:
-                out.append(Segment(ys + ry, xs + rx))
+                out.append(Region(ys + ry, xs + rx))
         return out
 
-    def group(self, segments: list[Segment], lab: Image) -> list[list[Segment]]:
+    def group(self, segments: list[Region], lab: Image) -> list[list[Region]]:
         """Step 6 (ours): the segments of one cone, as alternatives to try in turn (all of them first).
 
         A cone comes apart in several segments: its white bands cut it into a
@@ -317,7 +317,7 @@ class Detector:
         boxes = [_corners(s.box()) for s in segments]
         lightness = [float(lab[s.ys, s.xs, 0].mean()) for s in segments]
         used: set[int] = set()
-        out: list[list[Segment]] = []
+        out: list[list[Region]] = []
         for i in range(len(segments)):
             if i in used:
                 continue
@@ -374,7 +374,7 @@ class Detector:
         bottoms = abs(a[3] - b[3]) <= 0.15 * height + 2
         return overlap >= 0.6 * shorter and bottoms and gap <= gap_fraction * height
 
-    def shape(self, segment: Segment, *, cut: str = "") -> Verdict:
+    def shape(self, segment: Region, *, cut: str = "") -> Verdict:
         """Step 7: is the segment a cone, whole or its body below the band?
 
         The segment's principal axis nearest the vertical may lean by
@@ -470,7 +470,7 @@ class Detector:
         angle_ok = height < 24 or sh.min_angle_deg <= angle <= sh.max_angle_deg
         return Verdict(ratio_ok and angle_ok and straight, whole, angle, ratio, top_width, widest)
 
-    def band_above(self, lab: Image, segment: Segment) -> bool:
+    def band_above(self, lab: Image, segment: Region) -> bool:
         """A white band right above a body.
 
         Looked for in the rows up to 1.2 body heights above it (the segment
@@ -507,7 +507,7 @@ class Detector:
         table = np.clip((levels - black[None, :]) * 255.0 / np.maximum(1.0, 255.0 - black[None, :]), 0, 255)
         return np.asarray(cv2.LUT(processed, table.astype(np.uint8).reshape(256, 1, 3)), np.uint8)
 
-    def distance(self, size_px: float, camera: Camera, whole: bool = True) -> tuple[float, float]:
+    def distance(self, size_px: float, camera: PinholeCamera, whole: bool = True) -> tuple[float, float]:
         """Step 8: Eq. 26's a priori forward distance and its quadratic correction.
 
         For a whole cone ``size_px`` is its height and H the cone's height
@@ -526,7 +526,7 @@ class Detector:
         c0, c1, c2 = self.coefficients[whole]
         return prior, c0 + c1 * prior + c2 * prior * prior
 
-    def judge(self, segment: Segment, frame: Frame) -> Detection | None:
+    def judge(self, segment: Region, frame: SearchedImage) -> Detection | None:
         """Steps 7 and 8 on a segment: the cone it is, or None."""
         rows, cols = frame.lab.shape[:2]
         scale, camera = frame.scale, frame.camera
@@ -579,7 +579,9 @@ class Detector:
             box, len(segment.ys), verdict.angle_deg, verdict.ratio, prior, forward, bearing, whole, measure
         )
 
-    def detect(self, bgr: Image, camera: Camera, roi: tuple[int, int, int, int] | None = None) -> list[Detection]:
+    def detect(
+        self, bgr: Image, camera: PinholeCamera, roi: tuple[int, int, int, int] | None = None
+    ) -> list[Detection]:
         """Cones in ``bgr`` (or in its ``roi`` = x, y, w, h), nearest first."""
         ox = oy = 0
         scale = 1.0
@@ -601,7 +603,7 @@ class Detector:
         left_edge, right_edge = ox == 0, ox + round(cols / scale) >= camera.width - 1
         bottom_edge = oy + round(rows / scale) >= camera.height - 1
         similarity = self.similarity(lab)
-        frame = Frame(camera, image, lab, scale, ox, oy, left_edge, right_edge, bottom_edge)
+        frame = SearchedImage(camera, image, lab, scale, ox, oy, left_edge, right_edge, bottom_edge)
         found = []
         for alternatives in self.group(self.segments(lab, similarity), lab):
             detection = next((d for d in (self.judge(s, frame) for s in alternatives) if d is not None), None)
@@ -627,7 +629,7 @@ def _union(a: Corners, b: Corners) -> Corners:
     return min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])
 
 
-def _join(parts: list[Segment]) -> Segment:
+def _join(parts: list[Region]) -> Region:
     if len(parts) == 1:
         return parts[0]
-    return Segment(np.concatenate([p.ys for p in parts]), np.concatenate([p.xs for p in parts]))
+    return Region(np.concatenate([p.ys for p in parts]), np.concatenate([p.xs for p in parts]))

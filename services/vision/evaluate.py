@@ -33,7 +33,7 @@ import cv2
 import numpy as np
 
 from schemas.robot import CameraMount
-from services.vision.detector import Camera, Detection, Detector
+from services.vision.detector import Detection, Detector, PinholeCamera
 from services.vision.labels import LabelledCone, LabelledImage, LabelledSet
 from services.vision.tracker import Tracker
 
@@ -45,7 +45,7 @@ SHEET_TILE_PX = 160
 FRAME_PERIOD_S = 0.1
 """Time between the frames of a sequence, for the tracker's prediction."""
 
-DetectFn = Callable[[np.ndarray, Camera], list[Detection]]
+DetectFn = Callable[[np.ndarray, PinholeCamera], list[Detection]]
 
 
 def iou(a: Sequence[float], b: Sequence[float]) -> float:
@@ -82,7 +82,7 @@ class Mistake:
 
 
 @dataclass
-class Figures:
+class DetectionFigures:
     """Accumulated figures of one condition."""
 
     frames: int = 0
@@ -113,7 +113,7 @@ class Figures:
 class Report:
     """Figures per condition (and ``all``) and the mistakes."""
 
-    by_condition: dict[str, Figures]
+    by_condition: dict[str, DetectionFigures]
     mistakes: list[Mistake]
 
     def table(self, name: str = "detector") -> list[str]:
@@ -131,7 +131,9 @@ class Report:
         return rows
 
 
-def score(image: LabelledImage, found: list[Detection], figures: list[Figures], mistakes: list[Mistake]) -> None:
+def score(
+    image: LabelledImage, found: list[Detection], figures: list[DetectionFigures], mistakes: list[Mistake]
+) -> None:
     """Match ``found`` to the image's cones (the module's rule) and add the outcome to every ``figures``."""
     cones = image.cones
     pairs = sorted(((iou(d.box, c.box), i, j) for i, d in enumerate(found) for j, c in enumerate(cones)), reverse=True)
@@ -174,15 +176,15 @@ def score(image: LabelledImage, found: list[Detection], figures: list[Figures], 
 
 
 def evaluate(
-    labelled: LabelledSet, detect: DetectFn | Detector, *, default_camera: Callable[[LabelledImage], Camera],
+    labelled: LabelledSet, detect: DetectFn | Detector, *, default_camera: Callable[[LabelledImage], PinholeCamera],
     track: bool = False, progress: Callable[[int, int], None] | None = None,
     camera_forward_m: float = CameraMount().forward_m,
 ) -> Report:  # fmt: skip
     """Run ``detect`` over the set (or the tracker with ``detect``'s detector, ``track``) and score it.
 
     The tracker runs as on a still robot (no odometry), its camera ``camera_forward_m`` ahead of the body."""
-    conditions: dict[str, Figures] = {c: Figures() for c in labelled.conditions()}
-    overall = Figures()
+    conditions: dict[str, DetectionFigures] = {c: DetectionFigures() for c in labelled.conditions()}
+    overall = DetectionFigures()
     mistakes: list[Mistake] = []
     if track:
         if not isinstance(detect, Detector):

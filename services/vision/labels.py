@@ -39,7 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from schemas.files import FileError
-from services.vision.detector import Camera
+from services.vision.detector import PinholeCamera
 
 CONE_NAMES = ("cone", "traffic_cone", "traffic cone", "orange_cone", "orange cone")
 OCCLUDED_VISIBLE = 0.4
@@ -67,7 +67,7 @@ class LabelledImage:
     height: int
     cones: list[LabelledCone]
     condition: str = "all"
-    camera: Camera | None = None
+    camera: PinholeCamera | None = None
     sequence: str | None = None
     frame: int = 0
     pixels: NDArray[np.uint8] | None = field(default=None, repr=False)
@@ -142,7 +142,7 @@ def _number(value: Any, path: Path, line: int | None, what: str, *, positive: bo
     return float(value)
 
 
-def _camera(entry: dict[str, Any], path: Path, line: int | None) -> Camera | None:
+def _camera(entry: dict[str, Any], path: Path, line: int | None) -> PinholeCamera | None:
     keys = ("fx_px", "fy_px", "cx_px", "cy_px")
     if not any(k in entry for k in keys):
         return None
@@ -155,7 +155,7 @@ def _camera(entry: dict[str, Any], path: Path, line: int | None) -> Camera | Non
     cy = _number(entry.get("cy_px", height / 2), path, line, "cy_px")
     mount = entry.get("mount_height_m")
     mount_m = None if mount is None else _number(mount, path, line, "mount_height_m", positive=True)
-    return Camera(width, height, fx, fy, cx, cy, mount_m)
+    return PinholeCamera(width, height, fx, fy, cx, cy, mount_m)
 
 
 def _attribute(entry: dict[str, Any], name: str) -> Any:
@@ -215,7 +215,7 @@ def load(folder: Path, *, category: str | None = None) -> LabelledSet:
             condition = parts[-2] if len(parts) >= 2 and parts[-2] != "images" else "all"
         camera = _camera(entry, path, line) or default_camera
         if camera is not None and (camera.width, camera.height) != (width, height):
-            camera = Camera(
+            camera = PinholeCamera(
                 width, height, camera.fx, camera.fy, camera.cx or width / 2, camera.cy or height / 2,
                 camera.mount_height_m,
             )  # fmt: skip
@@ -272,7 +272,7 @@ def _cone_categories(categories: list[Any], name: str | None, path: Path, line_o
 
 
 def write(folder: Path, images: Iterable[tuple[str, NDArray[np.uint8], str, list[LabelledCone]]], *,
-          camera: Camera | None = None, extra: dict[str, Any] | None = None) -> Path:  # fmt: skip
+          camera: PinholeCamera | None = None, extra: dict[str, Any] | None = None) -> Path:  # fmt: skip
     """Write a set: (file name, BGR image, condition, cones) each; returns the labels file."""
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "images").mkdir(exist_ok=True)

@@ -25,12 +25,12 @@ from schemas.catalog import Search, Searching
 from schemas.messages import Bumper, CameraFrameHeader, TargetTrack, WheelOdometry
 from schemas.robot import RobotDescription
 from services.common.kinematics import body_velocity
-from services.common.node import Frame, Node
+from services.common.node import CameraFrame, Node
 from services.common.service import service_main
 from services.vision import INTERFACE
 from services.vision.calibrate import apply as apply_calibration
 from services.vision.calibrate import read as read_calibration
-from services.vision.detector import Camera, Detector
+from services.vision.detector import Detector, PinholeCamera
 from services.vision.settings import VisionSettings, VisionTable
 from services.vision.tracker import Tracker
 
@@ -52,7 +52,7 @@ class Vision:
         self.tracker = Tracker(table.tracking, table.shape, rover.camera.forward_m)
         self.active = table.search_on_start
         self.cone: str | None = None
-        self.pending: Frame | None = None
+        self.pending: CameraFrame | None = None
         self.busy = False
         self.wake = threading.Event()
         self.lock = threading.Lock()
@@ -69,7 +69,7 @@ class Vision:
 
     # ------------------------------------------------------------------ inputs
 
-    def on_frame(self, frame: Frame) -> None:
+    def on_frame(self, frame: CameraFrame) -> None:
         with self.lock:
             if self.pending is not None:
                 self.node.counters.add("frames_skipped")
@@ -119,7 +119,7 @@ class Vision:
         with self.lock:
             return self.pending is None and not self.busy
 
-    def _frozen(self, frame: Frame) -> bool:
+    def _frozen(self, frame: CameraFrame) -> bool:
         """Whether the camera keeps sending the same picture. A live sensor's noise makes every JPEG differ;
         the same bytes ``frozen_frames`` times in a row is a hung driver or camera, and its cone is stale."""
         digest = hashlib.blake2b(frame.jpeg, digest_size=16).digest()
@@ -127,7 +127,7 @@ class Vision:
         self.last_digest = digest
         return self.same_frames >= FROZEN_FRAMES
 
-    def process(self, frame: Frame) -> None:
+    def process(self, frame: CameraFrame) -> None:
         header = frame.header
         assert isinstance(header, CameraFrameHeader)
         if self._frozen(frame):
@@ -149,7 +149,7 @@ class Vision:
             self.node.counters.add("frames_undecodable")
             return
         image = np.asarray(decoded, np.uint8)
-        camera = Camera(
+        camera = PinholeCamera(
             header.width_px, header.height_px, header.fx_px, header.fy_px, header.cx_px, header.cy_px,
             header.mount_height_m,
         )  # fmt: skip

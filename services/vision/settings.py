@@ -100,7 +100,7 @@ class Shape(Section):
     )
 
 
-class Tracking(Section):
+class TargetTracking(Section):
     """The EKF tracker of Eq. 27."""
 
     max_distance_m: float = Field(default=15.0, gt=0.0, description="Farther measurements are rejected.")
@@ -120,7 +120,7 @@ class VisionTable(Section):
     similarity: Similarity = Field(default_factory=Similarity)
     segmentation: Segmentation = Field(default_factory=Segmentation)
     shape: Shape = Field(default_factory=Shape)
-    tracking: Tracking = Field(default_factory=Tracking)
+    tracking: TargetTracking = Field(default_factory=TargetTracking)
     calibration: Path | None = Field(default=None, description="Distance correction file (magellan vision calibrate).")
     distance_coefficients: tuple[float, float, float] = Field(
         default=(0.0964, 0.8690, 0.0021),

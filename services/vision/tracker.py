@@ -30,8 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from services.vision.detector import Camera, Detection
-from services.vision.settings import Shape, Tracking
+from services.vision.detector import Detection, PinholeCamera
+from services.vision.settings import Shape, TargetTracking
 
 Array = NDArray[np.float64]
 
@@ -75,7 +75,7 @@ class TrackState:
 class Tracker:
     """One cone's EKF track."""
 
-    def __init__(self, table: Tracking, shape: Shape, camera_forward_m: float) -> None:
+    def __init__(self, table: TargetTracking, shape: Shape, camera_forward_m: float) -> None:
         self.table, self.shape, self.camera_forward_m = table, shape, camera_forward_m
         self.s: Array | None = None
         self.P = np.eye(4)
@@ -145,7 +145,7 @@ class Tracker:
         cov = self.P[np.ix_([0, 2], [0, 2])]
         return TrackState(True, updated, self.rejections, float(self.s[0]), float(self.s[2]), cov)
 
-    def roi(self, camera: Camera) -> tuple[int, int, int, int] | None:
+    def roi(self, camera: PinholeCamera) -> tuple[int, int, int, int] | None:
         """The region of interest: the predicted cone's box, grown by 3 sigma of the predicted position."""
         if self.s is None:
             return None

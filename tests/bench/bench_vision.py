@@ -36,7 +36,7 @@ sys.path.insert(0, str(ROOT))
 from schemas.robot import RobotDescription  # noqa: E402
 from services.tools.vision_dataset import HELD_OUT_SEED, generate  # noqa: E402
 from services.vision.baseline import detect_hsv  # noqa: E402
-from services.vision.detector import Camera, Detector  # noqa: E402
+from services.vision.detector import Detector, PinholeCamera  # noqa: E402
 from services.vision.evaluate import evaluate, iou  # noqa: E402
 from services.vision.labels import LabelledImage  # noqa: E402
 from services.vision.settings import Bounds, Segmentation, Shape, Similarity, VisionTable  # noqa: E402
@@ -72,7 +72,7 @@ def round_one_table() -> VisionTable:
     )
 
 
-def camera_of_set(image: LabelledImage) -> Camera:
+def camera_of_set(image: LabelledImage) -> PinholeCamera:
     """Rendered frames carry their camera."""
     assert image.camera is not None
     return image.camera

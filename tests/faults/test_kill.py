@@ -28,7 +28,7 @@ from mcap.reader import make_reader
 
 from schemas import keys
 from services.launch.launcher import Launcher
-from services.launch.simrun import Progress, run
+from services.launch.simrun import RunProgress, run
 from services.simulator.settings import COURSES
 
 FULL = os.environ.get("MAGELLAN_FAULTS") == "full"
@@ -55,7 +55,7 @@ class Injector:
     started_s: float | None = None
     restarts: dict[str, int] = field(default_factory=dict)
 
-    def __call__(self, launcher: Launcher, progress: Progress) -> None:
+    def __call__(self, launcher: Launcher, progress: RunProgress) -> None:
         if self.at_wall_ns is None:
             if progress.state == "long_approach" and self.started_s is None:
                 self.started_s = progress.sim_time_s

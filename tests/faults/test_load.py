@@ -18,7 +18,7 @@ import pytest
 
 from services.launch.profile import load_profile
 from services.launch.simrun import run
-from services.simulator.settings import COURSES, Rates
+from services.simulator.settings import COURSES, SimRates
 
 FULL = os.environ.get("MAGELLAN_FAULTS") == "full"
 SECONDS = 60.0 if FULL else 20.0
@@ -28,7 +28,7 @@ FACTOR = 5
 @pytest.mark.timeout(240)
 def test_the_recorder_keeps_every_message_at_five_times_the_rates(tmp_path: Path) -> None:
     sim, _ = load_profile("sim")
-    rates = {f"simulator.rates.{name}": f"{value * FACTOR:g}" for name, value in Rates().model_dump().items()}
+    rates = {f"simulator.rates.{name}": f"{value * FACTOR:g}" for name, value in SimRates().model_dump().items()}
     rates["simulator.physics_dt_s"] = "0.002"
     services = [s.model_copy(update={"settings": {**s.settings, **rates}}) if s.name == "simulator" else s
                 for s in sim.services]  # fmt: skip
@@ -42,5 +42,5 @@ def test_the_recorder_keeps_every_message_at_five_times_the_rates(tmp_path: Path
           f"{result.messages_missing}")  # fmt: skip
     assert result.messages_dropped == 0
     assert missing <= 0.001 * result.messages_recorded + 20  # still in flight when the last health was sent
-    simulator_hz = FACTOR * sum(Rates().model_dump().values())  # 1760 messages per simulated second
+    simulator_hz = FACTOR * sum(SimRates().model_dump().values())  # 1760 messages per simulated second
     assert result.messages_recorded >= 0.9 * simulator_hz * result.sim_time_s  # the rates really were 5x

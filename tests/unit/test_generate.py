@@ -19,7 +19,7 @@ from services.common.geomap import geodetic_to_enu, load_course
 from services.simulator.generate import (
     CONE_CLEARANCE_M,
     KINDS,
-    Grid,
+    SiteGrid,
     course_toml,
     footprint_m,
     generate,
@@ -69,7 +69,7 @@ def test_a_generated_course_is_reachable_and_its_reference_is_the_shortest(kind:
     course, geomap = load_course(path)  # the files load as any course does
     reference = course.reference
     assert reference is not None and reference.kind == kind and reference.order[-1] == "finish"
-    grid = Grid.of(geomap, footprint_m())
+    grid = SiteGrid.of(geomap, footprint_m())
     start = (course.start.x_m, course.start.y_m)
     cones = {c.name: geodetic_to_enu(c.position.latitude_deg, c.position.longitude_deg, course.origin)
              for c in course.mission.cones}  # fmt: skip

@@ -10,16 +10,16 @@ import pytest
 
 from schemas.robot import RobotDescription
 from services.common.geomap import load_course
-from services.simulator.camera import Camera as Renderer
+from services.simulator.camera import Renderer
 from services.simulator.settings import COURSES
 from services.simulator.world import World
 from services.tools.vision_dataset import generate
 from services.vision.calibrate import Calibration, fit, read, write
 from services.vision.detector import (
-    Camera,
     Detection,
     Detector,
-    Frame,
+    PinholeCamera,
+    SearchedImage,
     channel_similarity,
     color_similarity,
     lookup_tables,
@@ -29,7 +29,7 @@ from services.vision.settings import Bounds, Similarity, VisionTable
 from services.vision.tracker import Tracker, predict_state
 
 TABLE = VisionTable()
-CAMERA = Camera(640, 480, 520.0, 520.0, 320.0, 240.0)
+CAMERA = PinholeCamera(640, 480, 520.0, 520.0, 320.0, 240.0)
 
 
 def test_algorithm_1_channel_and_colour_similarity() -> None:
@@ -148,7 +148,7 @@ def test_the_lit_half_of_a_side_lit_cone_is_the_whole_cone() -> None:
     image[:, 100:] = (60, 110, 70)  # its right half in the dark, as grey-green as the grass
     ((_box, verdict),) = verdicts(image)
     assert verdict.accepted and verdict.whole and verdict.missing == "right", verdict
-    frame = Frame(CAMERA, image, Detector(TABLE).lab(image, image), 1.0, 0, 0, False, False, False)
+    frame = SearchedImage(CAMERA, image, Detector(TABLE).lab(image, image), 1.0, 0, 0, False, False, False)
     lab = frame.lab
     segment = Detector(TABLE).group(Detector(TABLE).segments(lab, Detector(TABLE).similarity(lab)), lab)[0][0]
     detection = Detector(TABLE).judge(segment, frame)
@@ -284,7 +284,7 @@ def test_the_tracker_on_a_rendered_frame_sequence_follows_the_cone_then_resets_w
     renderer = Renderer(world, width_px=640, height_px=480, fx_px=robot.camera.fx_px,
                         mount_height_m=robot.camera.height_m, lighting="day", noise_sigma=3.0, jpeg_quality=80,
                         rng=np.random.default_rng(4))  # fmt: skip
-    camera = Camera(640, 480, renderer.fx, renderer.fy, renderer.cx, renderer.cy)
+    camera = PinholeCamera(640, 480, renderer.fx, renderer.fy, renderer.cx, renderer.cy)
     detector, tracker = Detector(TABLE), Tracker(TABLE.tracking, TABLE.shape, RobotDescription().camera.forward_m)
     cone = (15.0, 25.0)
     yaw = math.atan2(25.0 - 18.0, 15.0 - 9.0)

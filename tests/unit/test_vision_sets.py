@@ -13,13 +13,13 @@ import pytest
 from schemas.files import FileError
 from schemas.robot import RobotDescription
 from services.common.geomap import load_course
-from services.simulator.camera import Camera as Renderer
+from services.simulator.camera import Renderer
 from services.simulator.looks import BAND_LAYOUTS, LIGHTINGS, Look, random_look
 from services.simulator.settings import COURSES
 from services.simulator.world import World
 from services.tools.vision_dataset import Frames, camera_of, generate
 from services.vision.detector import Detection, Detector
-from services.vision.evaluate import Figures, Mistake, Report, contact_sheet, evaluate, iou, score
+from services.vision.evaluate import DetectionFigures, Mistake, Report, contact_sheet, evaluate, iou, score
 from services.vision.labels import LabelledCone, LabelledImage, LabelledSet, find_labels, load, write
 from services.vision.settings import VisionTable
 
@@ -134,7 +134,7 @@ def test_the_matching_rule_hits_misses_false_cones_splits_and_ignored_cones() ->
         detection((500, 100, 10, 16)),
         detection((400, 400, 20, 32)),
     ]
-    overall, mistakes = Figures(), []
+    overall, mistakes = DetectionFigures(), []
     score(image, found, [overall], mistakes)
     assert (overall.frames, overall.cones, overall.hits, overall.false, overall.splits) == (1, 3, 2, 1, 1)
     assert overall.errors == pytest.approx([0.04, 0.0])
@@ -146,7 +146,7 @@ def test_the_contact_sheet_is_a_png_of_the_mistakes(tmp_path: Path) -> None:
     image = LabelledImage(Path("x.png"), 64, 48, [], pixels=np.full((48, 64, 3), 120, np.uint8))
     mistakes = [Mistake(image, (10.0, 10.0, 8.0, 12.0), kind, kind) for kind in ("miss", "false", "false")]
     path = tmp_path / "sheet.png"
-    assert contact_sheet(Report({"all": Figures()}, mistakes), path) == 3
+    assert contact_sheet(Report({"all": DetectionFigures()}, mistakes), path) == 3
     sheet = cv2.imread(str(path))
     assert sheet is not None and sheet.shape[1] == 8 * 160
 
