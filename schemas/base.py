@@ -16,6 +16,9 @@ from typing import Annotated, Any, ClassVar, Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+UNIT_NORM_TOLERANCE = 1e-3
+"""A quaternion whose norm is this far from 1 is refused (JSON rounding stays well inside)."""
+
 FRAME_ENU = "enu"
 """Local ENU tangent plane at the course origin (REP 103: x east, y north, z up)."""
 FRAME_BASE = "base_link"
@@ -87,7 +90,7 @@ class Quaternion(Model):
     @model_validator(mode="after")
     def _unit(self) -> Self:
         norm = math.sqrt(self.w**2 + self.x**2 + self.y**2 + self.z**2)
-        if abs(norm - 1.0) > 1e-3:
+        if abs(norm - 1.0) > UNIT_NORM_TOLERANCE:
             raise ValueError(f"quaternion must have unit norm, got {norm:.6f}")
         return self
 

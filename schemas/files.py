@@ -18,6 +18,8 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 
 from schemas.base import Model, Name, NonNegative, Point2
 
+MINUTES_PER_DEGREE = 60.0
+
 # --------------------------------------------------------------------------- geodetic points
 
 
@@ -50,9 +52,9 @@ def ddm_to_degrees(text: str, *, axis: Literal["lat", "lon"]) -> float:
     if hemisphere not in allowed:
         raise ValueError(f"{text!r}: a {'latitude' if axis == 'lat' else 'longitude'} needs {' or '.join(allowed)}")
     degrees, minutes = int(match["deg"]), float(match["min"])
-    if minutes >= 60.0:
+    if minutes >= MINUTES_PER_DEGREE:
         raise ValueError(f"{text!r}: minutes must be below 60")
-    value = degrees + minutes / 60.0
+    value = degrees + minutes / MINUTES_PER_DEGREE
     if value > (90.0 if axis == "lat" else 180.0):
         raise ValueError(f"{text!r} is out of range")
     return -value if hemisphere in "SW" else value
@@ -63,8 +65,8 @@ def degrees_to_ddm(value: float, *, axis: Literal["lat", "lon"]) -> str:
     hemisphere = ("N" if value >= 0 else "S") if axis == "lat" else ("E" if value >= 0 else "W")
     magnitude = abs(value)
     degrees = int(magnitude)
-    minutes = round((magnitude - degrees) * 60.0, 6)
-    if minutes >= 60.0:
+    minutes = round((magnitude - degrees) * MINUTES_PER_DEGREE, 6)
+    if minutes >= MINUTES_PER_DEGREE:
         degrees, minutes = degrees + 1, 0.0
     return f"{hemisphere} {degrees} {minutes:09.6f}"
 

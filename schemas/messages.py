@@ -24,6 +24,9 @@ from schemas.base import (
     square_matrix,
 )
 
+CHAIN_TOLERANCE_M = 1e-6
+"""A route's segment starts where the one before ends, to this much (JSON round trips of floats)."""
+
 MAX_SONARS = 32
 MAX_SEGMENTS = 10_000
 MAX_COUNTERS = 256
@@ -193,7 +196,7 @@ class Route(Message):
     @model_validator(mode="after")
     def _chained(self) -> Self:
         for index, (a, b) in enumerate(zip(self.segments, self.segments[1:], strict=False)):
-            if abs(a.end.x_m - b.start.x_m) > 1e-6 or abs(a.end.y_m - b.start.y_m) > 1e-6:
+            if abs(a.end.x_m - b.start.x_m) > CHAIN_TOLERANCE_M or abs(a.end.y_m - b.start.y_m) > CHAIN_TOLERANCE_M:
                 raise ValueError(f"segment {index + 1} does not start where segment {index} ends")
         return self
 

@@ -191,7 +191,7 @@ class _Action:
 class Node:
     """One service's presence on the Zenoh network. Use as a context manager, then ``run()``."""
 
-    def __init__(
+    def __init__(  # noqa: PLR0915  # the node's whole state, declared in one place
         self,
         name: str,
         settings: CommonSettings,
@@ -308,7 +308,7 @@ class Node:
             self._uncounted.add(publisher.key)
         return publisher
 
-    def subscribe(
+    def subscribe(  # noqa: PLR0915  # one subscription's closures: ordering, lockstep, validation, counting
         self,
         spec: KeySpec,
         callback: Callable[[Any], None],

@@ -32,6 +32,9 @@ from typing import ClassVar
 
 from cobs import cobs
 
+IMU_LIMIT = 1e6
+"""No IMU reading (rad/s, m/s^2, uT) is this large: a frame carrying one is corrupt."""
+
 PROTOCOL_VERSION = 1
 MAX_FRAME = 96
 """Longest unstuffed frame (type + seq + payload + crc), bytes; longer input is dropped as garbage."""
@@ -180,7 +183,7 @@ class ImuSample:
     @classmethod
     def unpack(cls, data: bytes) -> ImuSample:
         time_us, *values = _fields(cls, data)
-        if not all(abs(v) <= 1e6 for v in values):  # NaN, Inf or a value no IMU gives
+        if not all(abs(v) <= IMU_LIMIT for v in values):  # NaN, Inf or a value no IMU gives
             raise ProtocolError("bad_payload", "IMU value out of range")
         return cls(time_us, tuple(values[0:3]), tuple(values[3:6]), tuple(values[6:9]))  # type: ignore[arg-type]
 

@@ -27,6 +27,8 @@ from schemas.messages import FixQuality, GpsFix
 from services.common.codec import Counters
 from services.gateway.settings import GpsParams
 
+MAX_LATITUDE_DEG, MAX_LONGITUDE_DEG = 90.0, 180.0
+
 log = logging.getLogger(__name__)
 KNOT_MPS = 1852.0 / 3600.0
 MAX_SENTENCE = 120
@@ -90,7 +92,10 @@ class NmeaParser:
         velocity = None
         if self.velocity is not None and self.velocity[0] == gga.timestamp:
             velocity = self.velocity[1]
-        if not -90.0 <= gga.latitude <= 90.0 or not -180.0 <= gga.longitude <= 180.0:
+        if (
+            not -MAX_LATITUDE_DEG <= gga.latitude <= MAX_LATITUDE_DEG
+            or not -MAX_LONGITUDE_DEG <= gga.longitude <= MAX_LONGITUDE_DEG
+        ):
             raise ValueError(f"position {gga.latitude}, {gga.longitude}")
         return GpsFix(
             header=Header(stamp_ns=stamp_ns, frame_id="wgs84"),

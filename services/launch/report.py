@@ -34,7 +34,7 @@ def _messages(path: Path, wanted: set[str]) -> Iterator[tuple[str, dict[str, Any
                 yield spec.template, json.loads(message.data)
 
 
-def draw_report(recording: Path, course_path: Path, output: Path) -> dict[str, Any]:
+def draw_report(recording: Path, course_path: Path, output: Path) -> dict[str, Any]:  # noqa: PLR0912, PLR0915  # one drawing, layer by layer (map, route, pose, truth, sonar)
     """Draw ``recording`` over ``course_path``'s map to ``output``; a summary of what was drawn."""
     if not recording.is_file():
         raise FileError(recording, None, "no such recording")

@@ -96,7 +96,7 @@ def _watch(session: zenoh.Session, robot: str, progress: RunProgress) -> list[An
     ]
 
 
-def run(
+def run(  # noqa: PLR0915  # the run from start to report, in the order it happens
     course: Path,
     *,
     speed: float,

@@ -25,6 +25,9 @@ from schemas.messages import FilterKind
 from schemas.robot import Drive
 from services.localization.model import DIM, Array, predict_one, process, process_batch
 
+TINY = 1e-9
+"""A quaternion this short has lost its direction: it restarts at the identity."""
+
 
 class Filter(Protocol):
     """What the estimator needs of a filter."""
@@ -54,7 +57,7 @@ class Filter(Protocol):
 def _normalised(x: Array) -> Array:
     w, i, j, k = x[0:4].tolist()
     norm = math.sqrt(w * w + i * i + j * j + k * k)
-    x[0:4] = (w / norm, i / norm, j / norm, k / norm) if norm > 1e-9 else (1.0, 0.0, 0.0, 0.0)
+    x[0:4] = (w / norm, i / norm, j / norm, k / norm) if norm > TINY else (1.0, 0.0, 0.0, 0.0)
     return x
 
 

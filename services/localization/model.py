@@ -23,6 +23,15 @@ from numpy.typing import NDArray
 
 from services.common import kinematics
 
+NO_ROTATION = 1e-12
+"""A rate (rad/s) or field (T) this small is none: the closed forms take their limits."""
+NO_LENGTH = 1e-9
+"""A quaternion or vector this short has lost its direction."""
+NO_FORCE = 1e-6
+"""Specific force this small (m/s^2): free fall, no gravity to take the attitude from."""
+PARALLEL = 1e-3
+"""TRIAD refuses gravity and the magnetic field closer to parallel than this sine."""
+
 Array = NDArray[np.float64]
 
 Q, R, V = slice(0, 4), slice(4, 7), slice(7, 10)
@@ -37,7 +46,7 @@ def quaternion_step(w: Array, dt: float) -> Array:
     norm = math.sqrt(wx * wx + wy * wy + wz * wz)
     half = 0.5 * norm * dt
     c = math.cos(half)
-    k = math.sin(half) / norm if norm > 1e-12 else 0.5 * dt
+    k = math.sin(half) / norm if norm > NO_ROTATION else 0.5 * dt
     x, y, z = k * wx, k * wy, k * wz
     return np.array([[c, -x, -y, -z], [x, c, z, -y], [y, -z, c, x], [z, y, -x, c]])
 
@@ -150,7 +159,7 @@ def triad(accel_b: Array, mag_b: Array, declination_rad: float) -> Array | None:
         return None
     a_norm, m_norm = math.sqrt(accel_b @ accel_b), math.sqrt(mag_b @ mag_b)
     across = cross(accel_b, mag_b)
-    if a_norm < 1e-6 or m_norm < 1e-12 or math.sqrt(across @ across) < 1e-3 * a_norm * m_norm:
+    if a_norm < NO_FORCE or m_norm < NO_ROTATION or math.sqrt(across @ across) < PARALLEL * a_norm * m_norm:
         return None
     body = _triad_frame(accel_b, mag_b)
     return quaternion_from_matrix(_world_frame(declination_rad) @ body.T)
@@ -172,7 +181,7 @@ def process_batch(X: Array, dt: float, gyro: Array, wheels: tuple[float, float],
     out = np.empty_like(X)
     q = X[:, Q] @ quaternion_step(gyro, dt).T  # Eq. 5a
     norm = np.sqrt(np.einsum("ij,ij->i", q, q))
-    norm[norm < 1e-9] = 1.0
+    norm[norm < NO_LENGTH] = 1.0
     out[:, Q] = q / norm[:, np.newaxis]
     out[:, R] = X[:, R] + X[:, V] * dt  # Eq. 5b
     w, qx, qy, qz = X[:, 0], X[:, 1], X[:, 2], X[:, 3]
@@ -190,7 +199,7 @@ def predict_one(x: Array, dt: float, gyro: Array, wheels: tuple[float, float], r
     gx, gy, gz = float(gyro[0]), float(gyro[1]), float(gyro[2])
     norm = math.sqrt(gx * gx + gy * gy + gz * gz)
     c = math.cos(0.5 * norm * dt)
-    k = math.sin(0.5 * norm * dt) / norm if norm > 1e-12 else 0.5 * dt
+    k = math.sin(0.5 * norm * dt) / norm if norm > NO_ROTATION else 0.5 * dt
     ax, ay, az = k * gx, k * gy, k * gz
     # Eq. 5a: q' = (c I + k Omega(w)) q
     nw = c * w - ax * qx - ay * qy - az * qz
@@ -198,7 +207,7 @@ def predict_one(x: Array, dt: float, gyro: Array, wheels: tuple[float, float], r
     ny = ay * w - az * qx + c * qy + ax * qz
     nz = az * w + ay * qx - ax * qy + c * qz
     scale = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-    if scale > 1e-9:
+    if scale > NO_LENGTH:
         nw, nx, ny, nz = nw / scale, nx / scale, ny / scale, nz / scale
     num = 2.0 * (w * qz + qx * qy)
     den = 1.0 - 2.0 * (qy * qy + qz * qz)

@@ -28,7 +28,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 
 from schemas.robot import Drive
@@ -46,6 +46,9 @@ from services.motion.laws import (
     wrap,
 )
 from services.motion.settings import MotionTable
+
+NEIGHBOUR_RAD = 0.44
+"""A ranger read as stuck borrows the nearest of its neighbours within this bearing (the next of the arc, 20 deg)."""
 
 Point = tuple[float, float]
 Pose = tuple[float, float, float]
@@ -68,6 +71,33 @@ class Events:
     route_done: bool = False
     backed_up: bool = False
     obstacle_points: list[Point] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class Sighting:
+    """The tracked cone as vision last reported it (body frame)."""
+
+    visible: bool = False
+    distance_m: float = 0.0
+    bearing_rad: float = 0.0
+    seen_at_s: float = -math.inf
+
+
+@dataclass(frozen=True)
+class SonarView:
+    """The latest scan as the DVZ reads it: implausible rangers already read as seeing nothing."""
+
+    ranges_m: list[float]
+    angles_rad: list[float]
+    max_range_m: float
+
+
+DEGENERATE_SEGMENT_M = 0.05
+"""A last segment this short is no segment: the route shrank to nothing within the goal standoff."""
+LYAPUNOV_KEPT = 2000
+"""Values of Eq. 9's Lyapunov function kept for the benches and tests (the last 100 s at 20 Hz)."""
+STALL_SPAN = 0.9
+"""The stall window counts once its samples span this share of ``stall_window_s``."""
 
 
 @dataclass
@@ -178,7 +208,9 @@ class SonarHealth:
 
     @staticmethod
     def _fill(i: int, good: list[float | None], angles: list[float], max_range: float) -> float:
-        near = [r for j, r in enumerate(good) if r is not None and j != i and abs(angles[j] - angles[i]) <= 0.44]
+        near = [
+            r for j, r in enumerate(good) if r is not None and j != i and abs(angles[j] - angles[i]) <= NEIGHBOUR_RAD
+        ]
         return min(near, default=max_range)
 
 
@@ -211,10 +243,10 @@ class MotionCore:
         self.turn_side = 1.0
         self.clear_since: float | None = None
         self.reported: list[Point] = []
-        self.sonar: tuple[list[float], list[float], float] | None = None
+        self.sonar: SonarView | None = None
         self.sonar_health = SonarHealth()
         self.sonar_pose: Pose | None = None
-        self.target: tuple[bool, float, float, float] = (False, 0.0, 0.0, -math.inf)
+        self.target = Sighting()
         self.bumper_run = 0
         self.contact = False
         self.back_up_from: Point | None = None
@@ -293,13 +325,15 @@ class MotionCore:
             dx, dy = pose[0] - self.sonar_pose[0], pose[1] - self.sonar_pose[1]
             forward = dx * math.cos(pose[2]) + dy * math.sin(pose[2])
         self.sonar_pose = pose
-        self.sonar = (self.sonar_health.filter(ranges, angles, min_range, max_range, forward), angles, max_range)
+        self.sonar = SonarView(
+            self.sonar_health.filter(ranges, angles, min_range, max_range, forward), angles, max_range
+        )
 
     def on_target(self, visible: bool, distance_m: float, bearing_rad: float, now_s: float) -> None:
         if visible:
-            self.target = (True, distance_m, bearing_rad, now_s)
+            self.target = Sighting(True, distance_m, bearing_rad, now_s)
         else:
-            self.target = (False, self.target[1], self.target[2], self.target[3])
+            self.target = replace(self.target, visible=False)
 
     def on_bumper(self, pressed: bool) -> bool:
         """Debounce; True when a contact starts."""
@@ -341,7 +375,7 @@ class MotionCore:
     def _dvz(self, now_s: float, pose: Pose, events: Events) -> tuple[float, float]:
         if self.sonar is None:
             return 0.0, 0.0
-        ranges, angles, max_range = self.sonar
+        ranges, angles, max_range = self.sonar.ranges_m, self.sonar.angles_rad, self.sonar.max_range_m
         goal = self.route[-1] if self.route else None
         if goal is not None and math.dist((pose[0], pose[1]), goal) < self.table.dvz.goal_ignore_m + max_range:
             # the route ends at a cone, which the sonar sees too: returns from around the goal are not obstacles
@@ -399,94 +433,117 @@ class MotionCore:
 
     def _follow(self, now_s: float, pose: Pose, dt: float, events: Events) -> tuple[float, float]:
         assert self.segment is not None
-        a, b = self.segment
-        if self.next_index >= len(self.waypoints) - 1 and math.dist(self.waypoints[-2], self.waypoints[-1]) < 0.05:
+        last = math.dist(self.waypoints[-2], self.waypoints[-1])
+        if self.next_index >= len(self.waypoints) - 1 and last < DEGENERATE_SEGMENT_M:
             # a route that shrank to nothing (its end was within the standoff): done where the robot stands,
             # without turning toward the east a zero-length segment would point to
             events.segment_done = events.route_done = True
             self.mode = Mode.IDLE
             return 0.0, 0.0
         f, sigma = self._dvz(now_s, pose, events)
-        alpha = math.atan2(b[1] - a[1], b[0] - a[0])
         if f > 0.0:
-            if not self.avoiding:  # the virtual robot leaves the segment from where the robot is
-                self.avoiding = True
-                self.reference = pose
-                self.v_r, self.omega_r = self.last_v, self.last_omega
-                if abs(math.sin(sigma)) >= 0.3:
-                    self.turn_side = math.copysign(1.0, math.sin(sigma))
-                else:  # head-on: toward the side the segment's end is on
-                    side = wrap(math.atan2(b[1] - pose[1], b[0] - pose[0]) - pose[2])
-                    self.turn_side = 1.0 if side >= 0.0 else -1.0
-            if (math.cos(sigma) < -0.3 and math.copysign(1.0, math.sin(sigma)) != self.turn_side) or (
-                math.cos(sigma) < -0.3 and abs(math.sin(sigma)) < 0.3
-            ):
-                # an obstacle ahead: keep turning the way the avoidance started (a wide, symmetric obstacle would
-                # otherwise flip the deformation's side at every step and hold the robot in front of it)
-                sigma = math.pi - self.turn_side * max(0.3, abs(math.sin(sigma)))
-            dvz = self.table.dvz
-            # the undeformed velocities pull back (first order, relax_s), Eq. 12 deforms them each step
-            pull = min(1.0, dt / dvz.relax_s)
-            self.v_r += (self.cruise - self.v_r) * pull
-            self.omega_r -= self.omega_r * pull
-            self.v_r, self.omega_r = dvz_update(self.v_r, self.omega_r, f, sigma, dvz.k_t * dt, dvz.k_r * dt)
-            self.v_r = max(0.0, min(self.cruise, self.v_r))
-            self.omega_r = max(-self.table.max_omega_rps, min(self.table.max_omega_rps, self.omega_r))
-            x, y, th = self.reference
-            self.reference = (x + self.v_r * math.cos(th) * dt, y + self.v_r * math.sin(th) * dt,
-                              wrap(th + self.omega_r * dt))  # fmt: skip
+            self._avoid(pose, f, sigma, dt)
         elif self.avoiding:
-            if not self.deformed:  # clear for clear_s: a new segment from the robot to this segment's end
-                self._begin_segment((pose[0], pose[1]), b)
-                a, b = self.segment
-                alpha = math.atan2(b[1] - a[1], b[0] - a[0])
-            else:  # clear but not for long: the virtual robot relaxes toward the segment's heading
-                self.v_r = min(self.cruise, self.v_r + 0.5 * dt)
-                self.omega_r = 2.0 * wrap(math.atan2(b[1] - pose[1], b[0] - pose[0]) - self.reference[2])
-                x, y, th = self.reference
-                self.reference = (x + self.v_r * math.cos(th) * dt, y + self.v_r * math.sin(th) * dt,
-                                  wrap(th + self.omega_r * dt))  # fmt: skip
-        if not self.avoiding:
-            length = math.dist(a, b)
-            error = tracking_error(pose, self.reference)
-            if error[0] < self.table.tracking.max_lead_m:
-                self.along_m = min(length, self.along_m + self.cruise * dt)
-            self.reference = (a[0] + self.along_m * math.cos(alpha), a[1] + self.along_m * math.sin(alpha), alpha)
-            self.v_r = self.cruise if self.along_m < length else 0.0
-            self.omega_r = 0.0
-            if past_segment_end((pose[0], pose[1]), b, alpha):  # Eq. 11
-                events.segment_done = True
-                if self.next_index >= len(self.waypoints) - 1:
-                    events.route_done = True
-                    self.mode = Mode.IDLE
-                    return 0.0, 0.0
-                self.next_index += 1
-                self._begin_segment((pose[0], pose[1]), self.waypoints[self.next_index])
+            self._recover(pose, dt)
+        if not self.avoiding and self._along_segment(pose, dt, events):
+            return 0.0, 0.0
         error = tracking_error(pose, self.reference)  # Eq. 7
         self.lyapunov_trace.append(lyapunov(error, self.gains))
-        del self.lyapunov_trace[:-2000]
+        del self.lyapunov_trace[:-LYAPUNOV_KEPT]
         v, omega = tracking_law(error, self.v_r, self.omega_r, self.gains)  # Eq. 8
-        return max(-0.3, min(1.5 * self.cruise, v)), omega
+        tracking = self.table.tracking
+        return max(-tracking.max_reverse_mps, min(tracking.max_speed_ratio * self.cruise, v)), omega
+
+    def _avoid(self, pose: Pose, f: float, sigma: float, dt: float) -> None:
+        """The zone is deformed: the virtual robot leaves the segment and Eq. 12 steers it round the obstacle."""
+        assert self.segment is not None
+        b, dvz = self.segment[1], self.table.dvz
+        if not self.avoiding:  # the virtual robot leaves the segment from where the robot is
+            self.avoiding = True
+            self.reference = pose
+            self.v_r, self.omega_r = self.last_v, self.last_omega
+            if abs(math.sin(sigma)) >= dvz.head_on_sine:
+                self.turn_side = math.copysign(1.0, math.sin(sigma))
+            else:  # head-on: toward the side the segment's end is on
+                side = wrap(math.atan2(b[1] - pose[1], b[0] - pose[0]) - pose[2])
+                self.turn_side = 1.0 if side >= 0.0 else -1.0
+        ahead = math.cos(sigma) < dvz.ahead_cosine
+        if ahead and (math.copysign(1.0, math.sin(sigma)) != self.turn_side or abs(math.sin(sigma)) < dvz.head_on_sine):
+            # an obstacle ahead: keep turning the way the avoidance started (a wide, symmetric obstacle would
+            # otherwise flip the deformation's side at every step and hold the robot in front of it)
+            sigma = math.pi - self.turn_side * max(dvz.head_on_sine, abs(math.sin(sigma)))
+        # the undeformed velocities pull back (first order, relax_s), Eq. 12 deforms them each step
+        pull = min(1.0, dt / dvz.relax_s)
+        self.v_r += (self.cruise - self.v_r) * pull
+        self.omega_r -= self.omega_r * pull
+        self.v_r, self.omega_r = dvz_update(self.v_r, self.omega_r, f, sigma, dvz.k_t * dt, dvz.k_r * dt)
+        self.v_r = max(0.0, min(self.cruise, self.v_r))
+        self.omega_r = max(-self.table.max_omega_rps, min(self.table.max_omega_rps, self.omega_r))
+        self._drive_reference(dt)
+
+    def _recover(self, pose: Pose, dt: float) -> None:
+        """The zone is whole again: after ``clear_s`` a new segment from the robot to this one's end; until then
+        the virtual robot relaxes toward the segment's end."""
+        assert self.segment is not None
+        b, dvz = self.segment[1], self.table.dvz
+        if not self.deformed:
+            self._begin_segment((pose[0], pose[1]), b)
+            return
+        self.v_r = min(self.cruise, self.v_r + dvz.recover_accel_mps2 * dt)
+        heading = wrap(math.atan2(b[1] - pose[1], b[0] - pose[0]) - self.reference[2])
+        self.omega_r = dvz.recover_heading_gain * heading
+        self._drive_reference(dt)
+
+    def _drive_reference(self, dt: float) -> None:
+        """The virtual robot moves on at (v_r, omega_r) for ``dt``."""
+        x, y, th = self.reference
+        self.reference = (x + self.v_r * math.cos(th) * dt, y + self.v_r * math.sin(th) * dt,
+                          wrap(th + self.omega_r * dt))  # fmt: skip
+
+    def _along_segment(self, pose: Pose, dt: float, events: Events) -> bool:
+        """On the segment: the virtual robot advances along it (waiting while ``max_lead_m`` ahead); past its end
+        (Eq. 11) the next segment starts from the robot. True when the route is done."""
+        assert self.segment is not None
+        a, b = self.segment
+        alpha = math.atan2(b[1] - a[1], b[0] - a[0])
+        length = math.dist(a, b)
+        error = tracking_error(pose, self.reference)
+        if error[0] < self.table.tracking.max_lead_m:
+            self.along_m = min(length, self.along_m + self.cruise * dt)
+        self.reference = (a[0] + self.along_m * math.cos(alpha), a[1] + self.along_m * math.sin(alpha), alpha)
+        self.v_r = self.cruise if self.along_m < length else 0.0
+        self.omega_r = 0.0
+        if past_segment_end((pose[0], pose[1]), b, alpha):  # Eq. 11
+            events.segment_done = True
+            if self.next_index >= len(self.waypoints) - 1:
+                events.route_done = True
+                self.mode = Mode.IDLE
+                return True
+            self.next_index += 1
+            self._begin_segment((pose[0], pose[1]), self.waypoints[self.next_index])
+        return False
 
     def _approach(self, now_s: float, pose: Pose) -> tuple[float, float]:
-        visible, distance, bearing, seen_at = self.target
-        a = self.table.approach
-        if not visible or now_s - seen_at > a.lost_after_s:
+        target, a = self.target, self.table.approach
+        distance, bearing = target.distance_m, target.bearing_rad
+        if not target.visible or now_s - target.seen_at_s > a.lost_after_s:
             # no track: never forward (no blind charge), but turn in place toward where the map puts the cone
             # (the route's end), so a cone the camera lost sight of comes back into view
             if not self.route:
                 return 0.0, 0.0
             goal = self.route[-1]
             towards = wrap(math.atan2(goal[1] - pose[1], goal[0] - pose[0]) - pose[2])
-            return 0.0, (max(-0.6, min(0.6, a.k_psi * towards)) if abs(towards) > 0.2 else 0.0)
+            if abs(towards) <= a.search_deadband_rad:
+                return 0.0, 0.0
+            return 0.0, max(-a.search_turn_rps, min(a.search_turn_rps, a.k_psi * towards))
         v, omega = approach_law(distance, bearing, a.k_d, a.k_psi)  # Eq. 13
         v = max(a.min_mps, min(a.max_mps, v))
-        if abs(bearing) > 0.5:  # turn toward the cone first
+        if abs(bearing) > a.turn_first_rad:  # turn toward the cone first
             v = 0.0
-        if self.sonar is not None and distance > 2.0:  # something between the robot and the cone: stop short
-            ranges, angles, _ = self.sonar
-            front = [d for d, beta in zip(ranges, angles, strict=True) if abs(wrap(beta - bearing)) < 0.35]
-            if front and min(front) < distance - 1.0:  # (the cone itself is at about its distance)
+        if self.sonar is not None and distance > a.blocked_beyond_m:  # something between robot and cone: stop short
+            beams = zip(self.sonar.ranges_m, self.sonar.angles_rad, strict=True)
+            front = [d for d, beta in beams if abs(wrap(beta - bearing)) < a.blocked_beam_rad]
+            if front and min(front) < distance - a.blocked_margin_m:  # (the cone itself is at about its distance)
                 v = 0.0
         return v, omega
 
@@ -502,11 +559,11 @@ class MotionCore:
     def _stall_check(self, now_s: float, pose: Pose | None, v: float) -> None:
         if pose is None:
             return
-        self.history.append((now_s, (pose[0], pose[1]), abs(v) > 0.15))
+        self.history.append((now_s, (pose[0], pose[1]), abs(v) > self.table.stall_moving_mps))
         window = self.table.stall_window_s
         while self.history and self.history[0][0] < now_s - window:
             self.history.popleft()
-        spans = self.history[-1][0] - self.history[0][0] >= 0.9 * window
+        spans = self.history[-1][0] - self.history[0][0] >= STALL_SPAN * window
         commanding = all(moving for _, _, moving in self.history)
         moved = math.dist(self.history[0][1], self.history[-1][1])
         self.stalled = spans and commanding and moved < self.table.stall_progress_m

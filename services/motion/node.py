@@ -13,6 +13,7 @@ import math
 import queue
 import threading
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import zenoh
@@ -43,7 +44,20 @@ from services.motion.settings import MotionSettings, MotionTable
 NAME = "motion"
 REPORT_RADIUS_M = 0.15
 """An obstacle reported to the planner is a mark this big where the sonar hit: the planner adds the footprint."""
+STRAYED_STEP_M, STRAYED_PERIOD_S = 0.5, 1.0
+"""strayed_from_route is sent again when its distance moved this much, or this often."""
+NEAR_STEP_M, NEAR_PERIOD_S = 0.2, 0.2
+"""near_target likewise (and at once when the cone comes into view or goes out of it)."""
 log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Reported:
+    """A measured condition as last published, so that it is sent again only when it changed enough."""
+
+    active: bool
+    value: float
+    at_s: float
 
 
 class Motion:
@@ -63,8 +77,8 @@ class Motion:
         names = ("segment_done", "route_done", "strayed_from_route", "near_target", "contact", "stalled",
                  "obstacle_detected", "obstacle_cleared", "backed_up")  # fmt: skip
         self.conditions = {name: node.raises(name) for name in names}
-        self.last_near: tuple[bool, float, float] = (False, math.inf, -math.inf)
-        self.last_strayed: tuple[float, float] = (math.inf, -math.inf)
+        self.last_near = Reported(False, math.inf, -math.inf)
+        self.last_strayed = Reported(True, math.inf, -math.inf)
 
     def now_s(self) -> float:
         return self.node.clock.now_ns() / 1e9
@@ -133,7 +147,7 @@ class Motion:
 
     def _forget_target(self) -> None:
         """A new route leads to another cone: what was near belongs to the old one."""
-        self.last_near = (False, math.inf, self.now_s())
+        self.last_near = Reported(False, math.inf, self.now_s())
         self.conditions["near_target"].publish(False)
 
     def on_estop(self, message: EStop) -> None:
@@ -201,18 +215,19 @@ class Motion:
             except queue.Full:
                 self.node.counters.add("obstacle_reports_dropped")
         if off_route is not None:
-            last, at = self.last_strayed
-            if abs(off_route - last) >= 0.5 or now - at >= 1.0:
-                self.last_strayed = (off_route, now)
+            last = self.last_strayed
+            if abs(off_route - last.value) >= STRAYED_STEP_M or now - last.at_s >= STRAYED_PERIOD_S:
+                self.last_strayed = Reported(True, off_route, now)
                 c["strayed_from_route"].publish(True, values={"distance_m": round(off_route, 2)})
         elif c["strayed_from_route"].active:
             c["strayed_from_route"].publish(False)
 
     def _near(self, message: TargetTrack, now: float) -> None:
-        visible, last, at = self.last_near
-        changed = message.visible != visible or (message.visible and abs(message.distance_m - last) >= 0.2)
-        if changed and (now - at >= 0.2 or message.visible != visible):
-            self.last_near = (message.visible, message.distance_m, now)
+        last = self.last_near
+        flipped = message.visible != last.active
+        changed = flipped or (message.visible and abs(message.distance_m - last.value) >= NEAR_STEP_M)
+        if changed and (now - last.at_s >= NEAR_PERIOD_S or flipped):
+            self.last_near = Reported(message.visible, message.distance_m, now)
             values: dict[str, float | int | bool | str] = {"distance_m": round(message.distance_m, 2)}
             self.conditions["near_target"].publish(message.visible, values=values)
 
@@ -241,7 +256,7 @@ class Motion:
         # the distance from the old route no longer holds: without this, the FSM's strayed rule that sent it to
         # plan again fires again as the new route is taken, and again, in a loop within one step
         self.conditions["strayed_from_route"].publish(False)
-        self.last_strayed = (0.0, -math.inf)
+        self.last_strayed = Reported(True, 0.0, -math.inf)
         self._forget_target()
         with self.lock:
             if self.estop:

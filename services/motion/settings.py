@@ -15,6 +15,12 @@ class RouteTracking(Section):
     k3: float = Field(default=2.5, gt=0.0, description="K3 of Eq. 8, 1/s.")
     cruise_mps: float = Field(default=1.0, gt=0.0, le=3.0, description="The virtual robot's speed v_r.")
     max_lead_m: float = Field(default=1.5, gt=0.0, description="The virtual robot waits when this far ahead.")
+    max_reverse_mps: float = Field(
+        default=0.3, ge=0.0, le=3.0, description="Eq. 8 may command backwards at most this fast (a reference behind)."
+    )
+    max_speed_ratio: float = Field(
+        default=1.5, ge=1.0, le=5.0, description="... and forwards at most this times the cruise speed (catching up)."
+    )
     goal_standoff_m: float = Field(
         default=2.0,
         ge=0.0,
@@ -59,6 +65,26 @@ class Dvz(Section):
     goal_ignore_m: float = Field(
         default=1.2, ge=0.0, description="Sonar returns this near the route's end (the cone) do not deform the zone."
     )
+    head_on_sine: float = Field(
+        default=0.3,
+        gt=0.0,
+        lt=1.0,
+        description="|sin| of the deformation's direction below which an obstacle is head-on: the avoidance turns "
+        "toward the side the segment's end is on, and keeps turning that way at least this hard.",
+    )
+    ahead_cosine: float = Field(
+        default=-0.3,
+        gt=-1.0,
+        lt=0.0,
+        description="cos of the deformation's direction below which it pushes back (an obstacle ahead): the turn "
+        "keeps the side the avoidance started on.",
+    )
+    recover_accel_mps2: float = Field(
+        default=0.5, gt=0.0, description="Clear, not yet for clear_s: the virtual robot speeds up at this rate."
+    )
+    recover_heading_gain: float = Field(
+        default=2.0, gt=0.0, description="... and turns toward the segment's end with this gain, 1/s."
+    )
 
 
 class Approach(Section):
@@ -69,6 +95,22 @@ class Approach(Section):
     max_mps: float = Field(default=0.8, gt=0.0, description="Speed cap of the approach.")
     min_mps: float = Field(default=0.25, gt=0.0, description="Speed floor, so the bumper touches the cone.")
     lost_after_s: float = Field(default=0.6, gt=0.0, description="No track this long: stop (no blind charge).")
+    search_turn_rps: float = Field(
+        default=0.6, gt=0.0, description="Without a track: turn in place toward the mapped cone at most this fast."
+    )
+    search_deadband_rad: float = Field(
+        default=0.2, ge=0.0, description="... until the mapped cone is within this bearing (then wait for vision)."
+    )
+    turn_first_rad: float = Field(
+        default=0.5, gt=0.0, description="A cone further off the bearing than this is turned to before driving."
+    )
+    blocked_beyond_m: float = Field(
+        default=2.0, ge=0.0, description="Farther than this, a sonar return short of the cone stops the approach."
+    )
+    blocked_beam_rad: float = Field(default=0.35, gt=0.0, description="... from the rangers this near its bearing.")
+    blocked_margin_m: float = Field(
+        default=1.0, gt=0.0, description="... at least this much nearer than the cone (the cone itself echoes)."
+    )
 
 
 class MotionTable(Section):
@@ -81,6 +123,7 @@ class MotionTable(Section):
     contact_samples: int = Field(default=2, ge=1, le=20, description="Bumper samples pressed in a row: contact.")
     stall_window_s: float = Field(default=3.0, gt=0.0, description="Commanding motion this long without progress.")
     stall_progress_m: float = Field(default=0.25, gt=0.0, description="... and moving less than this: stalled.")
+    stall_moving_mps: float = Field(default=0.15, gt=0.0, description="Commanding faster than this is motion.")
     back_up_timeout_s: float = Field(default=15.0, gt=0.0)
     goal_match_m: float = Field(
         default=4.0, gt=0.0, description="A tracked cone this near the route's end is the target (GPS and map error)."

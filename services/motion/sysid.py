@@ -20,6 +20,9 @@ import numpy as np
 from schemas.files import FileError
 from services.common.kinematics import PlantParams
 
+STEP_AT_S = 0.2
+"""The simulated step response starts at rest and steps this late."""
+
 
 @dataclass(frozen=True)
 class Fit:
@@ -76,7 +79,7 @@ def simulated_record(plant: PlantParams, *, volts: float = 6.0, seconds: float =
     rng = np.random.default_rng(seed)
     n = round(seconds / period_s)
     t = np.arange(n) * period_s
-    u = np.where(t >= 0.2, volts, 0.0)
+    u = np.where(t >= STEP_AT_S, volts, 0.0)
     phi = np.zeros(n)
     for k in range(n - 1):
         phi[k + 1] = plant.step(phi[k], u[k], period_s)

@@ -204,7 +204,7 @@ class _Checker:
             loc = call.arg_locs.get(key, call.loc) if key else call.loc
             self.problem(loc, f"{what}: {'argument ' + repr(key) + ': ' if key else ''}{error.message}")
 
-    def check(self) -> FsmSpec | None:
+    def check(self) -> FsmSpec | None:  # noqa: PLR0912  # one check per rule of the FSM file format, in DESIGN.md's order
         self.sections()
         actions, conditions = self.aliases()
         states: dict[str, Loc] = {}

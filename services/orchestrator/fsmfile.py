@@ -204,7 +204,7 @@ def _syntax_problem(error: UnexpectedInput, text: str) -> tuple[Loc, str]:
     return Loc(line, column), str(error)
 
 
-def parse(text: str, path: Path | str = "<fsm>") -> FsmDocument:
+def parse(text: str, path: Path | str = "<fsm>") -> FsmDocument:  # noqa: PLR0912  # one branch per statement kind of the grammar
     """Parse a description file; ``FsmFileError`` on a syntax error (with line and column)."""
     path = Path(path)
     if not text.endswith("\n"):

@@ -268,7 +268,7 @@ class Orchestrator:
         """Every event handed to the machine has been handled (lockstep)."""
         return self.events.unfinished_tasks == 0
 
-    def _handle(self, kind: str, value: Any) -> None:
+    def _handle(self, kind: str, value: Any) -> None:  # noqa: PLR0912  # one branch per event kind of the machine's queue
         """One event: a condition, a button, a safe stop or resume, an action to run, a timer tick."""
         now = self.now_s()
         if kind == "tick":

@@ -423,7 +423,7 @@ def _budget(iterations: int, deadline: float) -> ob.PlannerTerminationCondition:
     return ob.PlannerTerminationCondition(done)
 
 
-def _ompl(
+def _ompl(  # noqa: PLR0915  # OMPL's set-up, solve and simplify, step by step as its tutorials
     costmap: CostMap,
     start: Point,
     goal: Point,

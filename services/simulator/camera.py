@@ -28,6 +28,9 @@ from schemas.messages import CameraFrameHeader
 from services.simulator.looks import BASE_PLATE_M, Look, Prop
 from services.simulator.world import CONE_HEIGHT_M, World
 
+NEAREST_LEAF_M = 0.5
+"""Autumn leaves nearer the camera than this are not drawn (one would fill the frame)."""
+
 CONE_ORANGE_RGB = (255, 96, 16)
 CONE_BAND_RGB = (245, 245, 240)
 CONE_BASE_WIDTH_M = 0.28
@@ -361,7 +364,7 @@ class Renderer:
             area += scale * scale * BASE_PLATE_M[0] * BASE_PLATE_M[1]
         return forward, left, area
 
-    def _draw_prop(self, image: NDArray[np.uint8], mask: NDArray[np.int16] | None, prop: Prop, look: Look) -> None:
+    def _draw_prop(self, image: NDArray[np.uint8], mask: NDArray[np.int16] | None, prop: Prop, look: Look) -> None:  # noqa: PLR0912, PLR0915  # one branch per kind of prop drawn
         f, left, w, h = prop.forward_m, prop.left_m, prop.width_m, prop.height_m
         light = look.object_light(f)
         lit = 1.0 + 0.2 * look.side_light
@@ -416,7 +419,7 @@ class Renderer:
             depths = f + rng.uniform(-w / 2, w / 2, count)
             lefts = left + rng.uniform(-w, w, count)
             for d, lft in sorted(zip(depths, lefts, strict=True), key=lambda t: -t[0]):
-                if d < 0.5:
+                if d < NEAREST_LEAF_M:
                     continue
                 col, row = self._project(d, lft, 0.0)
                 size = rng.uniform(0.03, 0.07) * self.fx / d

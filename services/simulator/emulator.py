@@ -69,6 +69,9 @@ from services.simulator import INTERFACE
 from services.simulator.core import Simulation
 from services.simulator.settings import SimulatorSettings, SimulatorTable
 
+REPORT_PERIOD_S = 10.0
+"""The emulator logs its links' state this often, s of wall time."""
+
 NAME = "simulator"
 log = logging.getLogger(__name__)
 FIRMWARE = (1, 0)
@@ -392,7 +395,7 @@ class HardwareEmulator:
                 stop.wait(ahead)
             elif ahead < -1.0:  # fell more than a second behind (a loaded machine): do not try to catch up
                 start -= ahead
-            if now - last_report >= 10.0:
+            if now - last_report >= REPORT_PERIOD_S:
                 log.info("t %.1f s; motor link %s, sensor link %s, light %s", self.sim.t_s,
                          "up" if self.motor.connected else "down", "up" if self.sensor.connected else "down",
                          self.sensor.light.name)  # fmt: skip

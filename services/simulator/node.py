@@ -30,6 +30,11 @@ from services.simulator import INTERFACE
 from services.simulator.core import Simulation
 from services.simulator.settings import SimulatorSettings
 
+MIN_WAIT_S = 0.001
+"""Shorter waits for the wall clock are skipped (the sleep would overshoot them)."""
+REPORT_PERIOD_S = 5.0
+"""The simulator logs its real-time factor this often, s of wall time."""
+
 NAME = "simulator"
 LOCKSTEP_START_S = 1.0
 """In lockstep the simulator presses start itself, at this simulated time unless told another: a run repeats
@@ -53,10 +58,10 @@ class Pace:
         """Wait until the wall clock has caught up with ``sim_s``; report the rate now and then."""
         if self.speed > 0:
             ahead = self.wall0 + (sim_s - self.sim0) / self.speed - time.monotonic()
-            if ahead > 0.001:
+            if ahead > MIN_WAIT_S:
                 stop.wait(ahead)
         now = time.monotonic()
-        if now - self.last_report >= 5.0:
+        if now - self.last_report >= REPORT_PERIOD_S:
             rate = (sim_s - self.sim_at_report) / (now - self.last_report)
             log.info("sim time %.1f s, %.1fx real time%s", sim_s, rate, self.mode)
             self.last_report, self.sim_at_report = now, sim_s

@@ -24,6 +24,11 @@ from services.motion.settings import MotionTable
 from services.simulator.core import Simulation
 from services.simulator.settings import SimulatorTable
 
+PURSUIT_LOOKAHEAD_M = 1.5
+"""The pure-pursuit baseline's look-ahead."""
+PURSUIT_ARRIVED_M = 0.5
+"""... and how near the route's end it stops."""
+
 
 @dataclass
 class Trace:
@@ -73,7 +78,7 @@ def pure_pursuit(pose: Pose, route: list[Point], lookahead_m: float, speed: floa
     return speed, speed * 2.0 * math.sin(alpha) / lookahead_m
 
 
-def run(
+def run(  # noqa: PLR0912  # one loop for both controllers compared, and its trace
     course_path: Path,
     route: list[Point],
     seconds: float,
@@ -113,8 +118,8 @@ def run(
                 if core.mode is Mode.FOLLOW and core.lyapunov_trace:
                     trace.lyapunov.append(core.lyapunov_trace[-1])
             else:
-                v, omega = pure_pursuit(pose, route, 1.5, table.tracking.cruise_mps)
-                if math.dist(pose[:2], route[-1]) < 0.5:
+                v, omega = pure_pursuit(pose, route, PURSUIT_LOOKAHEAD_M, table.tracking.cruise_mps)
+                if math.dist(pose[:2], route[-1]) < PURSUIT_ARRIVED_M:
                     v = omega = 0.0
                     trace.route_done_at_s = trace.route_done_at_s or now
                 drive = rover.drive

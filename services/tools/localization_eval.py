@@ -30,6 +30,9 @@ from services.localization.settings import LocalizationTable
 from services.simulator.core import Simulation
 from services.simulator.settings import COURSES, SimulatorTable
 
+CORNER_REACHED_M = 2.0
+"""The drive turns to the loop's next corner this near the current one."""
+
 LOOP = ((0.0, 0.0), (45.0, 0.0), (45.0, 15.0), (0.0, 15.0))
 """A 120 m rectangle on the open field, clear of its cones."""
 
@@ -79,7 +82,7 @@ def record(
             truth = sim.ground_truth()
             x, y, yaw = truth.position_m.x, truth.position_m.y, truth.yaw_rad
             gx, gy = LOOP[corner]
-            if math.hypot(gx - x, gy - y) < 2.0:
+            if math.hypot(gx - x, gy - y) < CORNER_REACHED_M:
                 corner = (corner + 1) % len(LOOP)
                 gx, gy = LOOP[corner]
             error = math.atan2(gy - y, gx - x) - yaw

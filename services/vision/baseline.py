@@ -16,6 +16,13 @@ import numpy as np
 
 from services.vision.detector import Detection, Image, PinholeCamera
 
+MIN_AREA_PX = 20
+"""Smaller orange blobs are noise."""
+RATIO = (1.0, 3.0)
+"""A cone's box is between as tall as wide and three times taller."""
+MAX_RANGE_M = 15.0
+"""Farther blobs are dropped (the evaluation counts cones to 15 m)."""
+
 KERNEL = np.ones((3, 3), np.uint8)
 CONE_HEIGHT_M = 0.457
 
@@ -30,14 +37,14 @@ def detect_hsv(bgr: Image, camera: PinholeCamera) -> list[Detection]:
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     found = []
     for contour in contours:
-        if cv2.contourArea(contour) < 20:
+        if cv2.contourArea(contour) < MIN_AREA_PX:
             continue
         x, y, w, h = cv2.boundingRect(contour)
         ratio = h / w
-        if not 1.0 <= ratio <= 3.0:
+        if not RATIO[0] <= ratio <= RATIO[1]:
             continue
         forward = CONE_HEIGHT_M * camera.fy / h
-        if forward > 15.0:
+        if forward > MAX_RANGE_M:
             continue
         bearing = math.atan((camera.cx - (x + w / 2)) / camera.fx)
         found.append(Detection((x, y, w, h), int(cv2.contourArea(contour)), 0.0, ratio, forward, forward, bearing))

@@ -44,9 +44,14 @@ from numpy.typing import NDArray
 
 from schemas.files import FileError
 from services.vision.detector import Detector, PinholeCamera
-from services.vision.evaluate import MATCH_IOU, iou
+from services.vision.evaluate import COUNT_VISIBLE, MATCH_IOU, iou
 from services.vision.labels import LabelledImage
 from services.vision.settings import Bounds, Similarity, VisionTable
+
+MIN_CONE_PX = 8
+"""Cones shorter than this (px) give no colour samples: their pixels are mostly edge."""
+MAX_FIT_M = 17.0
+"""Eq. 26's correction is fitted on cones to this distance (the tracker's 15 m and a margin)."""
 
 BACKGROUND_WEIGHT = 8.0
 """Background pixels far outnumber cone pixels: one above t_g costs this many cone pixels below it."""
@@ -117,7 +122,7 @@ def colour_samples(
             background[
                 max(0, int(y - 0.2 * h)) : int(y + 1.2 * h) + 1, max(0, int(x - 0.2 * w)) : int(x + 1.2 * w) + 1
             ] = False
-            if cone.ignore or cone.visible < 0.5 or h < 8:
+            if cone.ignore or cone.visible < COUNT_VISIBLE or h < MIN_CONE_PX:
                 continue
             ys, xs = np.nonzero(_cone_mask(cone.box, (rows, cols)))
             if len(ys) > CONE_PIXELS_PER_BOX:
@@ -260,7 +265,7 @@ def pairs_from_labels(
         cam = image.camera or camera(image)
         found = detector.detect(image.image(), cam)
         for cone in image.cones:
-            if cone.distance_m is None or cone.ignore or cone.visible < 0.5 or cone.distance_m > 17.0:
+            if cone.distance_m is None or cone.ignore or cone.visible < COUNT_VISIBLE or cone.distance_m > MAX_FIT_M:
                 continue
             match = max(found, key=lambda d: iou(d.box, cone.box), default=None)
             if match is not None and match.measure != "tip" and iou(match.box, cone.box) >= MATCH_IOU:

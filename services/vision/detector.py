@@ -181,6 +181,10 @@ HALF_SIDE_SLOPE = (0.12, 0.4)
 """... and its outer edge a side: a cone's sides spread 0.25 pixels per row each."""
 SMALL_TIP = 0.75
 """A short whole cone's top row is at most this wide, of its widest."""
+SMALL_WIDEST = 0.5
+"""... and its widest row in its lower half."""
+NO_VEIL = 4.0
+"""A black level below this (0-255, every channel) is no veil: the frame is left as it is."""
 
 
 def _slope(x: NDArray[np.int64], y: NDArray[np.float64]) -> float:
@@ -374,7 +378,7 @@ class Detector:
         bottoms = abs(a[3] - b[3]) <= 0.15 * height + 2
         return overlap >= 0.6 * shorter and bottoms and gap <= gap_fraction * height
 
-    def shape(self, segment: Region, *, cut: str = "") -> Verdict:
+    def shape(self, segment: Region, *, cut: str = "") -> Verdict:  # noqa: PLR0912, PLR0915  # the shape rules of step 7, in the order they are tried
         """Step 7: is the segment a cone, whole or its body below the band?
 
         The segment's principal axis nearest the vertical may lean by
@@ -450,7 +454,9 @@ class Detector:
             return Verdict(taper <= sh.max_body_taper and straight and tall, whole, angle, ratio, top_width, widest)
         if small:
             whole = ratio >= 0.5 * (whole_ratio + sh.band_bottom_m / sh.base_width_m)
-            if whole and (widths[0] > SMALL_TIP * base or widest < 0.5):  # even a few rows show a tip and a base
+            if whole and (
+                widths[0] > SMALL_TIP * base or widest < SMALL_WIDEST
+            ):  # even a few rows show a tip and a base
                 return Verdict(False, True, angle, ratio, top_width, widest)
         else:
             whole = taper <= sh.max_top_taper
@@ -501,7 +507,7 @@ class Detector:
         sample = frame[::16, ::8].reshape(-1, 3)
         k = int(len(sample) * self.table.segmentation.black_percentile / 100.0)
         black = np.partition(sample, k, axis=0)[k].astype(np.float32)
-        if float(black.max()) < 4.0:
+        if float(black.max()) < NO_VEIL:
             return processed
         levels = np.arange(256, dtype=np.float32)[:, None]
         table = np.clip((levels - black[None, :]) * 255.0 / np.maximum(1.0, 255.0 - black[None, :]), 0, 255)

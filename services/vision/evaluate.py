@@ -37,6 +37,9 @@ from services.vision.detector import Detection, Detector, PinholeCamera
 from services.vision.labels import LabelledCone, LabelledImage, LabelledSet
 from services.vision.tracker import Tracker
 
+SPLIT_COVER = 0.5
+"""An unmatched detection lying this much on a labelled cone is a split (a piece of it), not a false cone."""
+
 MATCH_IOU = 0.35
 COUNT_VISIBLE = 0.5
 COUNT_RANGE_M = 15.0
@@ -131,7 +134,7 @@ class Report:
         return rows
 
 
-def score(
+def score(  # noqa: PLR0912  # the matching rule, case by case as the README states it
     image: LabelledImage, found: list[Detection], figures: list[DetectionFigures], mistakes: list[Mistake]
 ) -> None:
     """Match ``found`` to the image's cones (the module's rule) and add the outcome to every ``figures``."""
@@ -165,7 +168,7 @@ def score(
     for i, detection in enumerate(found):
         if i in matched_d:
             continue
-        if any(_on(detection.box, c.box) >= 0.5 for c in cones):
+        if any(_on(detection.box, c.box) >= SPLIT_COVER for c in cones):
             for f in figures:
                 f.splits += 1
             continue

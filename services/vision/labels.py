@@ -165,7 +165,7 @@ def _attribute(entry: dict[str, Any], name: str) -> Any:
     return entry.get(name)
 
 
-def load(folder: Path, *, category: str | None = None) -> LabelledSet:
+def load(folder: Path, *, category: str | None = None) -> LabelledSet:  # noqa: PLR0912, PLR0915  # one check per field of the COCO file, each with its line
     """Read and check a set; ``FileError`` with file, line and reason for anything wrong."""
     path = find_labels(folder)
     try:

@@ -91,8 +91,9 @@ class Vision:
         was, self.bumper = self.bumper, message.pressed
         if message.pressed and not was:
             with self.lock:
-                near = self.tracker.s is not None and self.tracker.s[0] < self.table.contact_window_m + 0.6
-                near = near and abs(float(self.tracker.s[2])) < 0.6 if self.tracker.s is not None else False
+                cone, table = self.tracker.position(), self.table
+                near = cone is not None and cone[0] < table.contact_window_m + table.contact_forward_slack_m
+                near = near and cone is not None and abs(cone[1]) < table.contact_lateral_m
             self.contact.publish(bool(near), detail="" if near else "the bumper fired away from the tracked cone")
         elif not message.pressed and was:
             self.contact.publish(False)
@@ -165,8 +166,9 @@ class Vision:
             self.node.counters.add("roi_misses")
         best = None
         if detections:
-            if self.tracker.s is not None:
-                px, py = float(self.tracker.s[0]), float(self.tracker.s[2])
+            tracked = self.tracker.position()
+            if tracked is not None:
+                px, py = tracked
                 best = min(detections, key=lambda d: math.hypot(d.forward_m - px, d.left_m - py))
             else:
                 best = detections[0]

@@ -132,6 +132,12 @@ class VisionTable(Section):
     )
     search_on_start: bool = Field(default=False, description="Detect from the start, without a search action.")
     contact_window_m: float = Field(default=0.9, gt=0.0, description="Contact is the cone if it is this near.")
+    contact_forward_slack_m: float = Field(
+        default=0.6, ge=0.0, description="... plus this (the track lags: its last measurement was frames ago), m."
+    )
+    contact_lateral_m: float = Field(
+        default=0.6, gt=0.0, description="... and at most this far to the side of the camera's axis, m."
+    )
 
 
 class VisionSettings(CommonSettings):

@@ -33,7 +33,12 @@ from numpy.typing import NDArray
 from services.vision.detector import Detection, PinholeCamera
 from services.vision.settings import Shape, TargetTracking
 
+MIN_ROI_FORWARD_M = 0.3
+"""A track nearer than this (under the bumper) has no region of interest: the whole frame is searched."""
+
 Array = NDArray[np.float64]
+FORWARD, LEFT = 0, 2
+"""Where the cone's position (forward, left of the camera, m) sits in the state (x, x', y, y') of Eq. 27."""
 
 
 def predict_state(s: Array, T: float, v: float, w: float, C: float) -> tuple[Array, Array]:
@@ -145,6 +150,12 @@ class Tracker:
         cov = self.P[np.ix_([0, 2], [0, 2])]
         return TrackState(True, updated, self.rejections, float(self.s[0]), float(self.s[2]), cov)
 
+    def position(self) -> tuple[float, float] | None:
+        """The tracked cone (forward, left of the camera, m), or None without a track."""
+        if self.s is None:
+            return None
+        return float(self.s[FORWARD]), float(self.s[LEFT])
+
     def roi(self, camera: PinholeCamera) -> tuple[int, int, int, int] | None:
         """The region of interest: the predicted cone's box, grown by 3 sigma of the predicted position."""
         if self.s is None:
@@ -152,7 +163,7 @@ class Tracker:
         x, y = float(self.s[0]), float(self.s[2])
         sx, sy = 3.0 * math.sqrt(self.P[0, 0]), 3.0 * math.sqrt(self.P[2, 2])
         near = max(0.5, x - sx)
-        if x <= 0.3:
+        if x <= MIN_ROI_FORWARD_M:
             return None
         mount = camera.cy  # rows: from the cone's top (near the horizon) to its base at the nearest distance
         left_edge = camera.cx - camera.fx * (y + sy + self.shape.base_width_m) / near
