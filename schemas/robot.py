@@ -17,6 +17,9 @@ from typing import Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from schemas.base import FRAME_BASE, Header
+from schemas.messages import SonarScan
+
 
 class _Table(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
@@ -106,6 +109,17 @@ class SonarRing(_Table):
     def angles_rad(self) -> list[float]:
         """The rangers' bearings, in the sensor board's order."""
         return [mount.yaw_rad for mount in self.mounts]
+
+    def scan(self, ranges_m: list[float], stamp_ns: int) -> SonarScan:
+        """The ``sensors/sonar`` message of one reading of the ring (ranges in the mounts' order)."""
+        return SonarScan(
+            header=Header(stamp_ns=stamp_ns, frame_id=FRAME_BASE),
+            ranges_m=ranges_m,
+            angles_rad=self.angles_rad,
+            min_range_m=self.min_range_m,
+            max_range_m=self.max_range_m,
+            beam_width_rad=self.beam_width_rad,
+        )
 
 
 class ContactBar(_Table):

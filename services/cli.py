@@ -6,6 +6,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -59,12 +60,7 @@ def keys(
     if markdown:
         sys.stdout.write(keytable.markdown())
         return
-    table = Table(title="Magellan keys (<robot> defaults to bruce)")
-    for column in keytable.COLUMNS:
-        table.add_column(column, overflow="fold")
-    for row in keytable.rows():
-        table.add_row(*row)
-    console.print(table)
+    _print_table("Magellan keys (<robot> defaults to bruce)", keytable.COLUMNS, keytable.rows())
 
 
 @app.command()
@@ -79,10 +75,14 @@ def robot(
     if markdown:
         sys.stdout.write(robotdoc.markdown())
         return
-    table = Table(title="The robot description, [rover] of the settings file")
-    for column in robotdoc.COLUMNS:
+    _print_table("The robot description, [rover] of the settings file", robotdoc.COLUMNS, robotdoc.rows())
+
+
+def _print_table(title: str, columns: Sequence[str], rows: Iterable[Sequence[str]]) -> None:
+    table = Table(title=title)
+    for column in columns:
         table.add_column(column, overflow="fold")
-    for row in robotdoc.rows():
+    for row in rows:
         table.add_row(*row)
     console.print(table)
 

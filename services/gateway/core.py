@@ -170,14 +170,7 @@ class GatewayCore:
             params.max_range_m if mm == Sonar.NO_ECHO else min(params.max_range_m, max(params.min_range_m, mm / 1000))
             for mm in frame.ranges_mm
         ]
-        return SonarScan(
-            header=Header(stamp_ns=now_ns, frame_id=FRAME_BASE),
-            ranges_m=ranges,
-            angles_rad=params.angles_rad,
-            min_range_m=params.min_range_m,
-            max_range_m=params.max_range_m,
-            beam_width_rad=params.beam_width_rad,
-        )
+        return params.scan(ranges, now_ns)
 
     def imu(self, now_ns: int, frame: ImuSample) -> Imu:
         """The IMU message for one sample, in the body frame and SI units."""

@@ -23,11 +23,11 @@ from typing import Any
 import numpy as np
 
 from schemas import keys
-from schemas.base import FRAME_BASE, Header, Vector3
+from schemas.base import Header, Vector3
 from schemas.catalog import SimStatus
 from schemas.files import Course
 from schemas.keys import KeySpec
-from schemas.messages import Bumper, Buttons, Clock, GroundTruth, SonarScan
+from schemas.messages import Bumper, Buttons, Clock, GroundTruth
 from schemas.robot import RobotDescription
 from services.common.geomap import GeoMap
 from services.common.kinematics import NS_PER_S, PlantParams, body_velocity
@@ -265,14 +265,7 @@ class Simulation:
         for stuck in self.course.faults.sonar_stuck:
             if stuck.index < len(ranges) and stuck.start_s <= t_s < stuck.start_s + stuck.duration_s:
                 ranges[stuck.index] = min(sonar.max_range_m, stuck.value_m)
-        return SonarScan(
-            header=Header(stamp_ns=t_ns, frame_id=FRAME_BASE),
-            ranges_m=ranges,
-            angles_rad=sonar.angles_rad,
-            min_range_m=sonar.min_range_m,
-            max_range_m=sonar.max_range_m,
-            beam_width_rad=sonar.beam_width_rad,
-        )
+        return sonar.scan(ranges, t_ns)
 
     def status(self, *, paused: bool) -> SimStatus:
         """The reply of the simulator's ``status`` action: simulated time, course, the referee's report."""
