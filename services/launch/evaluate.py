@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from schemas.files import Course, load_file
+from services.common.kinematics import seconds
 
 STUCK_M = 2.0
 """A rover that moved less than this in the last minute of a failed run was stuck, m."""
@@ -173,7 +174,7 @@ def _moved_at_the_end(recording: Path, end_s: float) -> float | None:
                 if not channel.topic.endswith("/sim/ground_truth"):
                     continue
                 data = json.loads(message.data)
-                if data["header"]["stamp_ns"] / 1e9 >= end_s - LAST_S:
+                if seconds(data["header"]["stamp_ns"]) >= end_s - LAST_S:
                     points.append((data["position_m"]["x"], data["position_m"]["y"]))
     except (OSError, ValueError, KeyError):
         return None

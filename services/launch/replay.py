@@ -23,6 +23,7 @@ from mcap.reader import make_reader
 
 from schemas import keys
 from schemas.files import FileError
+from services.common.kinematics import seconds
 
 
 def replay(
@@ -52,7 +53,7 @@ def replay(
                 if first_log is None:
                     first_log = message.log_time
                 if speed > 0:
-                    due = started + (message.log_time - first_log) / 1e9 / speed
+                    due = started + seconds(message.log_time - first_log) / speed
                     wait = due - time.monotonic()
                     if wait > 0:
                         time.sleep(wait)
@@ -65,7 +66,7 @@ def replay(
                     session.put(topic, message.data)
                 counts[topic] += 1
                 if progress and sum(counts.values()) % 1000 == 0:
-                    progress(sum(counts.values()), (message.log_time - first_log) / 1e9)
+                    progress(sum(counts.values()), seconds(message.log_time - first_log))
         except Exception as error:  # the mcap reader raises its own types for damaged files
             if isinstance(error, (KeyboardInterrupt, zenoh.ZError)):
                 raise

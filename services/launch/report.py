@@ -24,6 +24,7 @@ from mcap.reader import make_reader
 from schemas import keys
 from schemas.files import FileError
 from services.common.geomap import geodetic_to_enu, load_course
+from services.common.kinematics import seconds
 
 
 def _messages(path: Path, wanted: set[str]) -> Iterator[tuple[str, dict[str, Any]]]:
@@ -49,7 +50,7 @@ def draw_report(recording: Path, course_path: Path, output: Path) -> dict[str, A
     touched: set[str] = set()
     try:
         for template, m in _messages(recording, wanted):
-            t = m.get("header", {}).get("stamp_ns", 0) / 1e9
+            t = seconds(m.get("header", {}).get("stamp_ns", 0))
             if template == keys.ROUTE.template and m["segments"]:
                 segs = m["segments"]
                 routes.append([(segs[0]["start"]["x_m"], segs[0]["start"]["y_m"])]

@@ -24,6 +24,7 @@ from schemas.catalog import SimStatus
 from schemas.messages import FsmState, RefereeReport
 from services.common.codec import DecodeError, decode
 from services.common.geomap import load_course
+from services.common.kinematics import seconds
 from services.launch.launcher import Launcher
 from services.launch.profile import Profile, load_profile
 from services.launch.recorder import Recorder
@@ -88,7 +89,7 @@ def _watch(session: zenoh.Session, robot: str, progress: RunProgress) -> list[An
             return
         with progress.lock:
             progress.referee = report
-            progress.sim_time_s = max(progress.sim_time_s, report.header.stamp_ns / 1e9)
+            progress.sim_time_s = max(progress.sim_time_s, seconds(report.header.stamp_ns))
 
     return [
         session.declare_subscriber(keys.FSM_STATE.key(robot=robot), on_state),

@@ -26,6 +26,7 @@ from schemas.messages import GpsFix, PoseWithCovariance
 from schemas.robot import Drive
 from services.common.errors import ActionError, StartupError
 from services.common.geomap import GeoMap, LocalTangent, load_course, load_map
+from services.common.kinematics import NS_PER_S, seconds
 from services.common.node import Node
 from services.common.service import Flag, service_main
 from services.localization import INTERFACE
@@ -103,7 +104,7 @@ class Localization:
                 self.inbox.task_done()
 
     def fuse(self, kind: str, message: Any) -> None:
-        t = message.header.stamp_ns / 1e9
+        t = seconds(message.header.stamp_ns)
         est = self.estimator
         if kind == "imu":
             g, a, m = message.angular_velocity_rps, message.linear_acceleration_mps2, message.magnetic_field_t
@@ -152,7 +153,7 @@ class Localization:
             return
         self.pose_pub.put(
             PoseWithCovariance(
-                header=self.node.header(stamp_ns=round(estimate.t_s * 1e9)),
+                header=self.node.header(stamp_ns=round(estimate.t_s * NS_PER_S)),
                 position_m=Vector3(x=x[4], y=x[5], z=x[6]),
                 orientation=Quaternion(w=x[0], x=x[1], y=x[2], z=x[3]),
                 velocity_mps=Vector3(x=x[7], y=x[8], z=x[9]),

@@ -34,7 +34,7 @@ from schemas.catalog import (
 from schemas.messages import Bumper, EStop, PoseWithCovariance, Route, SonarScan, TargetTrack, WheelSpeedCommand
 from schemas.robot import RobotDescription
 from services.common.errors import ActionError, ActionFailed, ActionUnavailable
-from services.common.kinematics import yaw_of
+from services.common.kinematics import seconds, yaw_of
 from services.common.node import Node
 from services.common.service import service_main
 from services.motion import INTERFACE
@@ -81,7 +81,7 @@ class Motion:
         self.last_strayed = Reported(True, math.inf, -math.inf)
 
     def now_s(self) -> float:
-        return self.node.clock.now_ns() / 1e9
+        return seconds(self.node.clock.now_ns())
 
     # ------------------------------------------------------------------ inputs (Zenoh threads)
 
@@ -174,10 +174,10 @@ class Motion:
         self.out.put(WheelSpeedCommand(header=self.node.header(frame_id="base_link"), left_rps=0.0, right_rps=0.0))
 
     def tick(self, now_ns: int) -> None:
-        dt = 1.0 / self.table.rate_hz if self.last_step_ns is None else (now_ns - self.last_step_ns) / 1e9
+        dt = 1.0 / self.table.rate_hz if self.last_step_ns is None else seconds(now_ns - self.last_step_ns)
         self.last_step_ns = now_ns
         dt = max(1e-3, min(dt, 0.2))
-        now = now_ns / 1e9
+        now = seconds(now_ns)
         with self.lock:
             fresh = now - self.pose_at <= self.table.pose_timeout_s
             pose = self.pose if fresh else None

@@ -26,6 +26,7 @@ from schemas.catalog import CONDITIONS, MachineState, MachineStatus, Orchestrato
 from schemas.messages import Buttons, ConditionEvent, EStop, FsmState, FsmTransition
 from services.common.client import ServiceClient
 from services.common.errors import ActionError, ActionFailed, ActionUnavailable, StartupError
+from services.common.kinematics import seconds
 from services.common.node import Node
 from services.common.service import Flag, service_main
 from services.orchestrator import INTERFACE
@@ -72,7 +73,7 @@ class Orchestrator:
         self.last_reason = ""
 
     def now_s(self) -> float:
-        return self.node.clock.now_ns() / 1e9
+        return seconds(self.node.clock.now_ns())
 
     # ------------------------------------------------------------------ inputs (Zenoh threads)
 

@@ -38,7 +38,7 @@ from schemas.messages import PoseWithCovariance, Route, Segment, SonarScan
 from schemas.robot import RobotDescription
 from services.common.errors import ActionError, StartupError
 from services.common.geomap import GeoMap, geodetic_to_enu, load_course, load_map
-from services.common.kinematics import yaw_of
+from services.common.kinematics import seconds, yaw_of
 from services.common.node import Node
 from services.common.service import Flag, service_main
 from services.planner import INTERFACE
@@ -118,7 +118,7 @@ class Planner:
         return out
 
     def now_s(self) -> float:
-        return self.node.clock.now_ns() / 1e9
+        return seconds(self.node.clock.now_ns())
 
     def on_sonar(self, scan: SonarScan) -> None:
         """Mark and clear the local layer along the scan's rays (not the cones: the sonar sees them too)."""

@@ -24,6 +24,7 @@ from schemas.files import GpsJump, GpsOutage
 from schemas.messages import FilterKind, GpsFix, GroundTruth, Imu, WheelOdometry
 from schemas.robot import RobotDescription
 from services.common.geomap import LocalTangent, load_course
+from services.common.kinematics import seconds as to_seconds
 from services.common.kinematics import wheel_speeds
 from services.localization.estimator import Estimator
 from services.localization.settings import LocalizationTable
@@ -96,7 +97,7 @@ def record(
             )
         for out in sim.step():
             message = out.message
-            t = message.header.stamp_ns / 1e9
+            t = to_seconds(message.header.stamp_ns)
             if out.spec is keys.GROUND_TRUTH:
                 assert isinstance(message, GroundTruth)
                 run.truth.append((t, message.position_m.x, message.position_m.y))
@@ -113,7 +114,7 @@ def feed(estimator: Estimator, run: Run, kind: str, message: Any) -> float | Non
         assert isinstance(message, Imu)
         a, g, m = message.linear_acceleration_mps2, message.angular_velocity_rps, message.magnetic_field_t
         estimator.on_imu(
-            message.header.stamp_ns / 1e9,
+            to_seconds(message.header.stamp_ns),
             np.array([g.x, g.y, g.z]),
             np.array([a.x, a.y, a.z]),
             np.array([m.x, m.y, m.z]),
@@ -121,14 +122,14 @@ def feed(estimator: Estimator, run: Run, kind: str, message: Any) -> float | Non
     elif kind == keys.WHEELS.template:
         assert isinstance(message, WheelOdometry)
         estimator.on_wheels(
-            message.header.stamp_ns / 1e9, message.left_angular_velocity_rps, message.right_angular_velocity_rps
+            to_seconds(message.header.stamp_ns), message.left_angular_velocity_rps, message.right_angular_velocity_rps
         )
     else:
         assert isinstance(message, GpsFix) and run.tangent is not None
         east, north = run.tangent.to_enu(message.latitude_deg, message.longitude_deg)
         v = message.velocity_enu_mps
         estimator.on_gps(
-            message.header.stamp_ns / 1e9,
+            to_seconds(message.header.stamp_ns),
             east,
             north,
             message.altitude_m - run.origin_altitude_m,

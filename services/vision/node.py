@@ -24,7 +24,7 @@ from schemas import keys
 from schemas.catalog import Search, Searching
 from schemas.messages import Bumper, CameraFrameHeader, TargetTrack, WheelOdometry
 from schemas.robot import RobotDescription
-from services.common.kinematics import body_velocity
+from services.common.kinematics import body_velocity, seconds
 from services.common.node import CameraFrame, Node
 from services.common.service import service_main
 from services.vision import INTERFACE
@@ -154,7 +154,7 @@ class Vision:
             header.width_px, header.height_px, header.fx_px, header.fy_px, header.cx_px, header.cy_px,
             header.mount_height_m,
         )  # fmt: skip
-        now = header.header.stamp_ns / 1e9
+        now = seconds(header.header.stamp_ns)
         with self.lock:
             v, w = self.odometry
         if self.last_frame_s is not None:
