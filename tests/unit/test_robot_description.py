@@ -54,7 +54,7 @@ def test_one_rover_table_reaches_every_service(tmp_path: Path) -> None:
     environ = {"MAGELLAN_ROVER__DRIVE__HALF_TRACK_M": "0.3"}
     assert load_settings(MotionSettings, environ=environ).rover.drive.half_track_m == 0.3
     settings.write_text("[rover.drive]\nwheel_radius_m = -1\n")
-    with pytest.raises(SettingsError, match="rover.drive.wheel_radius_m"):
+    with pytest.raises(SettingsError, match=r"rover\.drive\.wheel_radius_m"):
         load_settings(MotionSettings, file=settings, environ={})
 
 
