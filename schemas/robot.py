@@ -137,6 +137,15 @@ class Drive(_Table):
     wheel_radius_m: float = Field(default=0.10, gt=0.01, le=1.0, description="Wheel radius r, m.")
     half_track_m: float = Field(default=0.25, gt=0.05, le=2.0, description="Half the wheel track b, m.")
     encoder_ticks_per_rev: int = Field(default=2048, ge=16, le=1_000_000, description="Counts per wheel turn.")
+    watchdog_timeout_s: float = Field(
+        default=0.3, gt=0.01, le=5.0, description="Setpoints older than this stop the motors (executive level), s."
+    )
+    max_wheel_rps: float = Field(
+        default=25.0,
+        gt=0.0,
+        le=200.0,
+        description="Wheel-speed limit, rad/s: motion scales its commands to it, the executive level clamps to it.",
+    )
     max_voltage_v: float = Field(default=12.0, gt=0.0, le=48.0, description="Motor supply; the MRAC saturates here, V.")
     nominal_h: float = Field(default=12.0, gt=0.0, le=1000.0, description="Nominal Eq. 14 gain, rad/s^2 per V.")
     nominal_a: float = Field(default=4.0, gt=0.0, le=1000.0, description="Nominal Eq. 14 pole, 1/s.")

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from schemas.robot import Drive
 from services.common.kinematics import NS_PER_S
 from services.executive.mrac import MracParams, MracWheel
 
@@ -19,10 +20,15 @@ from services.executive.mrac import MracParams, MracWheel
 class ExecutiveParams:
     """Limits of the speed loop."""
 
-    watchdog_timeout_s: float = 0.3
+    watchdog_timeout_s: float
     """Setpoints older than this stop the motors, s."""
-    max_wheel_speed_rps: float = 25.0
+    max_wheel_speed_rps: float
     """Setpoints are clamped to this magnitude, rad/s."""
+
+    @classmethod
+    def for_drive(cls, drive: Drive) -> ExecutiveParams:
+        """The robot description's limits."""
+        return cls(drive.watchdog_timeout_s, drive.max_wheel_rps)
 
 
 @dataclass

@@ -81,7 +81,7 @@ class GatewayCore:
 
     def __post_init__(self) -> None:
         mrac = MracParams.for_drive(self.rover.drive)
-        limits = ExecutiveParams(watchdog_timeout_s=self.settings.drive.watchdog_timeout_s)
+        limits = ExecutiveParams.for_drive(self.rover.drive)
         self.controller = SpeedController.create(limits, mrac, mrac)
         self.rotation = rotation_rpy(*self.settings.imu.mount_rpy_rad)
 

@@ -25,12 +25,6 @@ class SerialPorts(Section):
     reconnect_period_s: float = Field(default=0.5, gt=0.0, le=30.0, description="Retry period of a lost device.")
 
 
-class Watchdog(Section):
-    """The speed loop's safety (the drive itself, its plant and MRAC gains are in the robot description)."""
-
-    watchdog_timeout_s: float = Field(default=0.3, gt=0.01, le=5.0, description="Stale setpoints stop the motors.")
-
-
 class ImuParams(Section):
     """The IMU read through the sensor board (datasheet noise figures, body-frame mounting)."""
 
@@ -69,7 +63,6 @@ class GatewayTable(Section):
     """The robot's hardware."""
 
     ports: SerialPorts = Field(default_factory=SerialPorts)
-    drive: Watchdog = Field(default_factory=Watchdog)
     imu: ImuParams = Field(default_factory=ImuParams)
     gps: GpsParams = Field(default_factory=GpsParams)
     camera: CameraParams = Field(default_factory=CameraParams)

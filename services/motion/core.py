@@ -368,7 +368,7 @@ class MotionCore:
         left, right = wheel_speeds(
             v, omega, wheel_radius_m=self.drive.wheel_radius_m, half_track_m=self.drive.half_track_m
         )
-        left, right = saturate(left, right, self.table.max_wheel_rps)
+        left, right = saturate(left, right, self.drive.max_wheel_rps)
         self.last_v, self.last_omega = v, omega
         return MotionCommand(left, right, v, omega, events)
 

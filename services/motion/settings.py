@@ -116,7 +116,6 @@ class Approach(Section):
 class MotionTable(Section):
     """Geometry, limits, rates and the layers' tables."""
 
-    max_wheel_rps: float = Field(default=30.0, gt=0.0, le=200.0, description="Wheel-speed limit, rad/s.")
     max_omega_rps: float = Field(default=1.5, gt=0.0, description="Turn-rate limit, rad/s.")
     rate_hz: float = Field(default=20.0, ge=20.0, le=200.0, description="Wheel-speed setpoints per second.")
     pose_timeout_s: float = Field(default=0.5, gt=0.0, description="No pose this long while moving: stop.")

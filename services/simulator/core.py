@@ -75,9 +75,7 @@ class Simulation:
         self.world = World(course, geomap, rover)
         self.plants = (PlantParams(plants.left.h, plants.left.a), PlantParams(plants.right.h, plants.right.a))
         mrac = MracParams.for_drive(rover.drive)
-        self.controller = SpeedController.create(
-            ExecutiveParams(watchdog_timeout_s=settings.watchdog_timeout_s), mrac, mrac
-        )
+        self.controller = SpeedController.create(ExecutiveParams.for_drive(rover.drive), mrac, mrac)
         self.phi = [0.0, 0.0]  # true wheel speeds (left, right), rad/s
         self.voltage = (0.0, 0.0)
         self.voltage_input: tuple[float, float] | None = None

@@ -50,7 +50,6 @@ class SimulatorTable(Section):
     speed: float = Field(default=1.0, ge=0.0, le=1000.0, description="Real-time factor; 0 runs as fast as it can.")
     physics_dt_s: float = Field(default=0.01, gt=0.0005, le=0.05, description="Physics and control step, s.")
     camera: bool = Field(default=True, description="Render and publish camera frames.")
-    watchdog_timeout_s: float = Field(default=0.3, gt=0.01, le=5.0, description="Stale setpoints stop the motors.")
     knock_speed_mps: float = Field(default=1.2, gt=0.0, description="A cone hit faster than this is knocked over.")
     lockstep: bool = Field(
         default=False, description="Advance only when every participant has consumed the previous step (repeatable)."

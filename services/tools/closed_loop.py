@@ -125,7 +125,7 @@ def run(  # noqa: PLR0912  # one loop for both controllers compared, and its tra
                 drive = rover.drive
                 left, right = saturate(
                     *wheel_speeds(v, omega, wheel_radius_m=drive.wheel_radius_m, half_track_m=drive.half_track_m),
-                    table.max_wheel_rps,
+                    drive.max_wheel_rps,
                 )
             sim.command(left, right)
             trace.t_s.append(now)
