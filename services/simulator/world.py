@@ -114,7 +114,9 @@ class World:
             self.space.add(shape)
             self.cones.append(ConeBody(cone, x, y, shape))
         self._names.update({id(c.shape): c.cone.name for c in self.cones})
-        self.terrain: list[TerrainPatch] = list(course.terrain)
+        self._terrain_polygons: list[tuple[list[tuple[float, float]], TerrainPatch]] = [
+            ([(v.x_m, v.y_m) for v in patch.vertices], patch) for patch in course.terrain
+        ]
         moment = pymunk.moment_for_box(body.mass_kg, (body.length_m, body.width_m))
         self.body = pymunk.Body(body.mass_kg, moment)
         self.body.position = (course.start.x_m, course.start.y_m)
@@ -216,8 +218,8 @@ class World:
     def terrain_at(self, x: float, y: float) -> tuple[float, float]:
         """(friction, slip) of the ground under a point; the last matching patch wins."""
         friction, slip = 1.0, 0.0
-        for patch in self.terrain:
-            if _polygon_contains([(v.x_m, v.y_m) for v in patch.vertices], x, y):
+        for polygon, patch in self._terrain_polygons:
+            if _polygon_contains(polygon, x, y):
                 friction, slip = patch.friction, patch.slip
         return friction, slip
 

@@ -14,6 +14,7 @@ from schemas import keys
 from schemas.base import Point2
 from schemas.files import Course, GpsJump, GpsOutage
 from schemas.robot import RobotDescription
+from services.common.codec import decode, encode
 from services.common.geomap import geodetic_to_enu, load_course
 from services.simulator.core import Simulation
 from services.simulator.settings import COURSES, SimulatorTable
@@ -247,3 +248,17 @@ def test_every_shipped_course_loads_and_runs() -> None:
         drive(sim, 3.0, 3.0, 0.5)
         assert isinstance(sim.course, Course)
         assert not sim.world.touching, f"{name}: the start pose is free"
+
+
+def test_every_message_the_simulator_puts_out_is_valid_on_the_wire() -> None:
+    """What the core puts on the wire is what a subscriber accepts, turning, braking and at full speed."""
+    sim = make(camera=True)
+    outputs = drive(sim, 12.0, 4.0, 3.0) + drive(sim, -8.0, -8.0, 1.0) + drive(sim, 25.0, 25.0, 6.0)
+    kinds = Counter()
+    for output in outputs:
+        assert output.spec.model is not None
+        wire = encode(output.message)
+        assert decode(wire, output.spec.model) == output.spec.model.model_validate(output.message.model_dump())
+        kinds[output.spec.template] += 1
+    assert {keys.IMU.template, keys.WHEELS.template, keys.GROUND_TRUTH.template, keys.BUMPER.template,
+            keys.BUTTONS.template, keys.SIM_CLOCK.template, keys.CAMERA.template} <= set(kinds)  # fmt: skip
