@@ -8,7 +8,7 @@ import threading
 import time
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 import zenoh
@@ -24,6 +24,9 @@ from services.common.settings import DEFAULT_LOCATOR, ZenohMode, ZenohSettings
 from services.orchestrator.checker import Library, check
 from services.orchestrator.fsmfile import FsmFileError, read
 from services.orchestrator.graph import draw
+
+if TYPE_CHECKING:
+    from services.launch.simrun import RunResult
 
 app = typer.Typer(help="Magellan: a RoboMagellan autonomy stack on Zenoh.", no_args_is_help=True, add_completion=False)
 schemas_app = typer.Typer(help="The message and file schemas (the contract).", no_args_is_help=True)
@@ -127,12 +130,16 @@ def sim(
     profile: Annotated[
         str, typer.Option(help="launch profile: sim, or emulated (the gateway on emulated serial hardware, 1x)")
     ] = "sim",
+    listen: Annotated[str, typer.Option(help="the meeting point services and the Zenoh CLI connect to")] = (
+        DEFAULT_LOCATOR
+    ),
 ) -> None:
     """Run the simulated RoboMagellan course with every service as its own process; exit 0 if the destination
     cone was touched."""
     import datetime  # noqa: PLC0415
 
     from schemas.files import FileError  # noqa: PLC0415
+    from services.launch.launcher import EndpointTaken  # noqa: PLC0415
     from services.launch.profile import load_profile  # noqa: PLC0415
     from services.launch.simrun import RunProgress, result_json, steps_in_lockstep  # noqa: PLC0415
     from services.launch.simrun import run as run_sim  # noqa: PLC0415
@@ -163,7 +170,11 @@ def sim(
         pace = speed if speed is not None else (0.0 if stepped else 6.0)
         result = run_sim(chosen, speed=pace, seed=seed, timeout_s=timeout, run_dir=directory, profile=profile,
                          echo=echo if verbose else None, on_progress=None if as_json else show,
-                         lockstep=stepped)  # fmt: skip
+                         lockstep=stepped, listen=listen)  # fmt: skip
+    except EndpointTaken as error:
+        status_line.stop()
+        errors.print(f"[red]{error}[/red]")
+        raise typer.Exit(2) from None
     except FileError as error:
         status_line.stop()
         errors.print(str(error), markup=False, highlight=False)
@@ -176,23 +187,26 @@ def sim(
     if as_json:
         print(result_json(result))
     else:
-        table = Table(title=f"{result.course}: {result.reason} ({result.final_state})")
-        for column in ("cone", "role", "multiplier", "touched", "at s"):
-            table.add_column(column)
-        for cone in result.cones:
-            at = "" if cone["touched_at_s"] is None else f"{cone['touched_at_s']:.1f}"
-            table.add_row(
-                cone["name"], cone["role"], str(cone["multiplier"] or ""), "yes" if cone["touched"] else "no", at
-            )
-        console.print(table)
-        score = "-" if result.score_s is None else f"{result.score_s:.1f} s"
-        console.print(
-            f"time {result.elapsed_s:.1f} s, score {score}, collisions {result.collisions}, "
-            f"driven {result.distance_m:.1f} m; {result.sim_time_s:.0f} s simulated in {result.wall_s:.0f} s wall; "
-            f"{result.messages_recorded} messages recorded ({result.messages_dropped} dropped, "
-            f"{sum(result.messages_missing.values())} sent but not seen) to {result.recording}"
-        )
+        _print_run(result)
     raise typer.Exit(0 if result.destination_touched else 1)
+
+
+def _print_run(result: RunResult) -> None:
+    """The human summary of a simulated run: the cones, then one line of figures."""
+    table = Table(title=f"{result.course}: {result.reason} ({result.final_state})")
+    for column in ("cone", "role", "multiplier", "touched", "at s"):
+        table.add_column(column)
+    for cone in result.cones:
+        at = "" if cone["touched_at_s"] is None else f"{cone['touched_at_s']:.1f}"
+        table.add_row(cone["name"], cone["role"], str(cone["multiplier"] or ""), "yes" if cone["touched"] else "no", at)
+    console.print(table)
+    score = "-" if result.score_s is None else f"{result.score_s:.1f} s"
+    console.print(
+        f"time {result.elapsed_s:.1f} s, score {score}, collisions {result.collisions}, "
+        f"driven {result.distance_m:.1f} m; {result.sim_time_s:.0f} s simulated in {result.wall_s:.0f} s wall; "
+        f"{result.messages_recorded} messages recorded ({result.messages_dropped} dropped, "
+        f"{sum(result.messages_missing.values())} sent but not seen) to {result.recording}"
+    )
 
 
 @app.command()
@@ -201,12 +215,15 @@ def up(
     course: Annotated[Path | None, typer.Option(help="course, for profiles that use {course}")] = None,
     seed: Annotated[int, typer.Option(help="{seed}")] = 1,
     speed: Annotated[float, typer.Option(help="{speed}")] = 1.0,
+    listen: Annotated[str, typer.Option(help="the meeting point services and the Zenoh CLI connect to")] = (
+        DEFAULT_LOCATOR
+    ),
 ) -> None:
     """Run a launch profile with prefixed, coloured logs until Ctrl-C, then stop every service cleanly."""
     import datetime  # noqa: PLC0415
 
     from schemas.files import FileError  # noqa: PLC0415
-    from services.launch.launcher import Launcher  # noqa: PLC0415
+    from services.launch.launcher import EndpointTaken, Launcher  # noqa: PLC0415
     from services.launch.profile import load_profile  # noqa: PLC0415
     from services.simulator.settings import BUILTIN_COURSE  # noqa: PLC0415
 
@@ -221,7 +238,11 @@ def up(
     def echo(name: str, colour: str, line: str) -> None:
         console.print(f"[{colour}]{name:>12s}[/{colour}] {line}", markup=True, highlight=False)
 
-    launcher = Launcher(spec, variables, directory, echo=echo)
+    try:
+        launcher = Launcher(spec, variables, directory, echo=echo, listen=listen)
+    except EndpointTaken as error:
+        errors.print(f"[red]{error}[/red]")
+        raise typer.Exit(2) from None
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

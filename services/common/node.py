@@ -583,7 +583,10 @@ class Node:
         )
 
     def _on_registry_query(self, query: zenoh.Query) -> None:
-        query.reply(query.key_expr, encode(self.registry()), encoding=zenoh.Encoding.APPLICATION_JSON)
+        # on its own key, not the query's: replies to a wildcard query (``*/registry``) on one key would be
+        # consolidated into one, and a caller would hear from a single service
+        own = keys.REGISTRY.key(robot=self.robot, service=self.name)
+        query.reply(own, encode(self.registry()), encoding=zenoh.Encoding.APPLICATION_JSON)
 
     def _enqueue_query(self, query: zenoh.Query) -> None:
         try:
@@ -606,8 +609,10 @@ class Node:
         payload = encode(reply)
         note = encode(LockstepNote(published=self.published_counts())) if self.lockstep else None
         if reply.ok or note is not None:
-            # in lockstep a failure too goes as a reply (``ok`` false inside): an error reply has no attachment
-            query.reply(query.key_expr, payload, encoding=zenoh.Encoding.APPLICATION_JSON, attachment=note)
+            # in lockstep a failure too goes as a reply (``ok`` false inside): an error reply has no attachment;
+            # on the action's own key (a wildcard query's replies on one key would be consolidated into one)
+            own = self.key(keys.ACTION, service=self.name, name=reply.action)
+            query.reply(own, payload, encoding=zenoh.Encoding.APPLICATION_JSON, attachment=note)
         else:
             query.reply_err(payload, encoding=zenoh.Encoding.APPLICATION_JSON)
 

@@ -48,6 +48,28 @@ def free_port() -> int:
         return port
 
 
+class EndpointTaken(RuntimeError):
+    """The meeting point's endpoint is in use: another stack, or a Zenoh router, listens there."""
+
+
+def check_free(endpoint: str) -> None:
+    """``EndpointTaken`` if something already listens on a ``tcp/HOST:PORT`` endpoint (port 0 is always free)."""
+    match = re.fullmatch(r"tcp/(\[?[^\]]+?\]?):(\d+)", endpoint)
+    if match is None or match[2] == "0":
+        return
+    host, port = match[1].strip("[]"), int(match[2])
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # a stack that just stopped leaves TIME_WAIT
+        try:
+            sock.bind((host, port))
+        except OSError as error:
+            raise EndpointTaken(
+                f"the meeting point {endpoint} is taken ({error.strerror}): another `magellan up` or `magellan sim`, "
+                f"or a Zenoh router, listens there; stop it, or pass --listen tcp/{host}:PORT (and connect there)"
+            ) from None
+
+
 def _ports(profile: Profile) -> dict[str, str]:
     """A free loopback port for each ``{port_NAME}`` the profile names (the same port everywhere it appears)."""
     texts = [text for spec in profile.services for text in (*spec.args, *spec.settings.values(), *spec.env.values())]
@@ -89,6 +111,7 @@ class Launcher:
         self.echo = echo
         run_dir.mkdir(parents=True, exist_ok=True)
         self.endpoint = listen or f"tcp/127.0.0.1:{free_port()}"
+        check_free(self.endpoint)
         self.session: zenoh.Session = open_session(ZenohSettings(mode=mode, listen=[self.endpoint], connect=[]))
         self.client = ServiceClient(self.session, robot=robot, caller="launcher")
         self.running: dict[str, Running] = {}

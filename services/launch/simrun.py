@@ -111,19 +111,22 @@ def run(  # noqa: PLR0915  # the run from start to report, in the order it happe
     launcher_options: dict[str, Any] | None = None,
     during: Callable[[Launcher, RunProgress], None] | None = None,
     lockstep: bool = False,
+    listen: str | None = None,
 ) -> RunResult:
     """One simulated run; the referee's result. ``launcher_options`` go to the ``Launcher`` (its meeting point);
     ``during`` is called with the launcher and the progress every 0.2 s of the run (fault injection).
     ``lockstep``: the simulator steps only when every service has consumed the step and presses start itself,
     so the same course and seed give the same run (``speed`` then caps the pace; 0 is as fast as it goes);
-    ignored for a profile that cannot (``steps_in_lockstep``)."""
+    ignored for a profile that cannot (``steps_in_lockstep``). ``listen``: the meeting point (default a free
+    loopback port, so that runs can go side by side; ``magellan sim`` passes 7447)."""
     course_model, _map = load_course(course)
     spec, _path = load_profile(profile) if not isinstance(profile, Profile) else (profile, None)
     lockstep = lockstep and steps_in_lockstep(spec)
     variables = {"course": str(course.resolve()), "speed": f"{speed:g}", "seed": str(seed),
                  "lockstep": "true" if lockstep else "false"}  # fmt: skip
     started = time.monotonic()
-    launcher = Launcher(spec, variables, run_dir, robot=robot, echo=echo, **(launcher_options or {}))
+    options = {"listen": listen, **(launcher_options or {})}
+    launcher = Launcher(spec, variables, run_dir, robot=robot, echo=echo, **options)
     progress = RunProgress()
     recorder: Recorder | None = None
     subscribers: list[Any] = []

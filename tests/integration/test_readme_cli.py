@@ -1,0 +1,93 @@
+"""The README's Zenoh command lines, run as written against `magellan up sim` on its stable meeting point (7447).
+
+A new user copies them from the README; they must work without editing a port. A second stack on the same
+meeting point is refused with a sentence that says what to do.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shlex
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+BIN = Path(sys.executable).parent
+MAGELLAN, ZENOH = BIN / "magellan", BIN / "zenoh"
+
+
+def readme_zenoh_lines() -> list[list[str]]:
+    """The ``zenoh ...`` commands of the README's "Talking to a running stack" block, continuations joined."""
+    text = (ROOT / "README.md").read_text()
+    section = text[text.index("## Talking to a running stack") :]
+    block = section[section.index("```\n") + 4 : section.index("\n```", section.index("```\n") + 4)]
+    commands = re.sub(r"\\\n\s*", " ", block).splitlines()
+    return [shlex.split(line) for line in commands if line.startswith("zenoh ")]
+
+
+def pick(lines: list[list[str]], text: str) -> list[str]:
+    """The README line whose words contain ``text``."""
+    return next(line for line in lines if text in " ".join(line))
+
+
+def zenoh(argv: list[str], timeout_s: float = 20.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([str(ZENOH), *argv[1:]], capture_output=True, text=True, timeout=timeout_s, check=False)
+
+
+@pytest.mark.timeout(240)
+def test_the_readme_zenoh_lines_work_as_written_against_magellan_up(tmp_path: Path) -> None:
+    lines = readme_zenoh_lines()
+    assert len(lines) >= 4 and all("tcp/127.0.0.1:7447" in line for line in lines), lines
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MAGELLAN_")}
+    log = tmp_path / "up.log"
+    with log.open("w") as out:
+        stack = subprocess.Popen([str(MAGELLAN), "up", "sim"], cwd=tmp_path, stdout=out, stderr=subprocess.STDOUT,
+                                 env=env, start_new_session=True)  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while "services are up" not in log.read_text():
+            assert stack.poll() is None and time.monotonic() < deadline, log.read_text()[-3000:]
+            time.sleep(0.5)
+        assert "meeting point tcp/127.0.0.1:7447" in log.read_text()
+
+        taken = subprocess.run([str(MAGELLAN), "sim", "--timeout", "30"], cwd=tmp_path, capture_output=True,
+                               text=True, timeout=60, env=env, check=False)  # fmt: skip
+        assert taken.returncode == 2 and "is taken" in taken.stderr and "--listen" in taken.stderr, taken.stderr
+
+        subscribe = pick(lines, " subscribe ")
+        watcher = subprocess.Popen([str(ZENOH), *subscribe[1:]], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                   text=True)  # fmt: skip
+        time.sleep(4.0)
+        watcher.send_signal(signal.SIGINT)
+        seen, _ = watcher.communicate(timeout=10)
+        assert "magellan/bruce/state/pose {" in seen, seen[-2000:]
+
+        registry = zenoh(pick(lines, "/registry"))
+        answered = set(re.findall(r'"service":\s*"([a-z_]+)"', registry.stdout))
+        assert registry.returncode == 0, registry.stderr
+        assert answered >= {"orchestrator", "localization", "motion", "vision", "planner", "simulator"}, answered
+        stop = zenoh(pick(lines, "action/stop"))
+        assert stop.returncode == 0 and '"ok":true' in stop.stdout.replace(" ", ""), stop.stdout + stop.stderr
+        press = zenoh(pick(lines, " put "))
+        assert press.returncode == 0, press.stderr
+        state = ["zenoh", "--mode", "client", "--connect", "tcp/127.0.0.1:7447", "get", "--decoder", "text",
+                 "-s", "magellan/bruce/orchestrator/action/state"]  # fmt: skip
+        deadline = time.monotonic() + 30
+        while '"state":"wait_start_button"' in (now := zenoh(state).stdout.replace(" ", "")):
+            assert time.monotonic() < deadline, "the README's start button did not start the mission"
+            press = zenoh(pick(lines, " put "))
+            time.sleep(1.0)
+        assert '"ok":true' in now, now
+    finally:
+        os.killpg(stack.pid, signal.SIGINT)
+        try:
+            stack.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            os.killpg(stack.pid, signal.SIGKILL)
+            stack.wait(timeout=10)
