@@ -1,7 +1,10 @@
 """Start the services of a profile as processes on one embedded Zenoh meeting point, supervise, stop.
 
-The launcher's own Zenoh session listens on a free loopback port (peer mode,
-no router, nothing to install) and every service connects to it; peers then
+The launcher's own Zenoh session listens on the meeting point (peer mode, no
+router, nothing to install): ``magellan up`` and ``magellan sim`` give the
+stable ``tcp/127.0.0.1:7447`` (refused with a sentence if taken:
+``check_free``), library callers such as the evaluation a free loopback port
+so that runs go side by side. Every service connects to it; peers then
 mesh directly. A service starts once every service it depends on holds its
 liveliness token. Output lines are prefixed with the service's name (in
 colour on a terminal) and kept in ``<run dir>/<service>.log``. A service
