@@ -17,6 +17,8 @@ from pathlib import Path
 
 import pytest
 
+from schemas import keys
+
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
 MAGELLAN, ZENOH = BIN / "magellan", BIN / "zenoh"
@@ -66,7 +68,7 @@ def test_the_readme_zenoh_lines_work_as_written_against_magellan_up(tmp_path: Pa
         time.sleep(4.0)
         watcher.send_signal(signal.SIGINT)
         seen, _ = watcher.communicate(timeout=10)
-        assert "magellan/bruce/state/pose {" in seen, seen[-2000:]
+        assert f"{keys.POSE.key()} {{" in seen, seen[-2000:]
 
         registry = zenoh(pick(lines, "/registry"))
         answered = set(re.findall(r'"service":\s*"([a-z_]+)"', registry.stdout))
@@ -77,7 +79,7 @@ def test_the_readme_zenoh_lines_work_as_written_against_magellan_up(tmp_path: Pa
         press = zenoh(pick(lines, " put "))
         assert press.returncode == 0, press.stderr
         state = ["zenoh", "--mode", "client", "--connect", "tcp/127.0.0.1:7447", "get", "--decoder", "text",
-                 "-s", "magellan/bruce/orchestrator/action/state"]  # fmt: skip
+                 "-s", keys.ACTION.key(service="orchestrator", name="state")]  # fmt: skip
         deadline = time.monotonic() + 30
         while '"state":"wait_start_button"' in (now := zenoh(state).stdout.replace(" ", "")):
             assert time.monotonic() < deadline, "the README's start button did not start the mission"
