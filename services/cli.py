@@ -130,9 +130,9 @@ def sim(
     profile: Annotated[
         str, typer.Option(help="launch profile: sim, or emulated (the gateway on emulated serial hardware, 1x)")
     ] = "sim",
-    listen: Annotated[str, typer.Option(help="the meeting point services and the Zenoh CLI connect to")] = (
-        DEFAULT_LOCATOR
-    ),
+    listen: Annotated[
+        str, typer.Option(help="the meeting point services and the Zenoh CLI connect to (port 0: a free one)")
+    ] = (DEFAULT_LOCATOR),
 ) -> None:
     """Run the simulated RoboMagellan course with every service as its own process; exit 0 if the destination
     cone was touched."""
@@ -215,9 +215,9 @@ def up(
     course: Annotated[Path | None, typer.Option(help="course, for profiles that use {course}")] = None,
     seed: Annotated[int, typer.Option(help="{seed}")] = 1,
     speed: Annotated[float, typer.Option(help="{speed}")] = 1.0,
-    listen: Annotated[str, typer.Option(help="the meeting point services and the Zenoh CLI connect to")] = (
-        DEFAULT_LOCATOR
-    ),
+    listen: Annotated[
+        str, typer.Option(help="the meeting point services and the Zenoh CLI connect to (port 0: a free one)")
+    ] = (DEFAULT_LOCATOR),
 ) -> None:
     """Run a launch profile with prefixed, coloured logs until Ctrl-C, then stop every service cleanly."""
     import datetime  # noqa: PLC0415

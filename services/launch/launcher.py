@@ -113,7 +113,9 @@ class Launcher:
         self.robot = robot
         self.echo = echo
         run_dir.mkdir(parents=True, exist_ok=True)
-        self.endpoint = listen or f"tcp/127.0.0.1:{free_port()}"
+        if listen is None or re.fullmatch(r"tcp/127\.0\.0\.1:0", listen):
+            listen = f"tcp/127.0.0.1:{free_port()}"  # services must be told a port they can connect to
+        self.endpoint = listen
         check_free(self.endpoint)
         self.session: zenoh.Session = open_session(ZenohSettings(mode=mode, listen=[self.endpoint], connect=[]))
         self.client = ServiceClient(self.session, robot=robot, caller="launcher")

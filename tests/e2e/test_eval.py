@@ -18,6 +18,9 @@ from services.launch.simrun import run
 from services.simulator.settings import COURSES
 
 ROOT = Path(__file__).resolve().parents[2]
+FREE_PORT = "tcp/127.0.0.1:0"
+"""The meeting point of a test's `magellan sim`: a free port, so a stack of the developer's own on 7447 does not
+refuse it."""
 MAGELLAN = Path(sys.executable).with_name("magellan")
 
 
@@ -65,7 +68,8 @@ def test_eval_runs_generated_courses_and_matches_magellan_sim(tmp_path: Path) ->
     assert loose.returncode == 0
     # eval's figures are what magellan sim --json gives for the same course and seed (lockstep: the same run)
     first = next(row for row in rows if row["course"] == "open_0043")
-    single = magellan("sim", "--course", first["course_path"], "--seed", "1", "--json", "--timeout", "400",
+    single = magellan("sim", "--listen", FREE_PORT,
+                      "--course", first["course_path"], "--seed", "1", "--json", "--timeout", "400",
                       "--run-dir", str(tmp_path / "single"), timeout_s=500)  # fmt: skip
     result = json.loads(single.stdout.strip().splitlines()[-1])
     assert result["destination_touched"] == first["destination_touched"]

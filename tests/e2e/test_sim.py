@@ -15,6 +15,9 @@ from schemas import keys
 from services.simulator.settings import COURSES
 
 ROOT = Path(__file__).resolve().parents[2]
+FREE_PORT = "tcp/127.0.0.1:0"
+"""The meeting point of a test's `magellan sim`: a free port, so a stack of the developer's own on 7447 does not
+refuse it."""
 MAGELLAN = Path(sys.executable).with_name("magellan")
 
 
@@ -22,7 +25,8 @@ MAGELLAN = Path(sys.executable).with_name("magellan")
 def test_magellan_sim_touches_the_destination_and_records_everything(tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
     done = subprocess.run(
-        [str(MAGELLAN), "sim", "--course", str(COURSES / "open_field.toml"), "--json", "--speed", "6",
+        [str(MAGELLAN), "sim", "--listen", FREE_PORT,
+         "--course", str(COURSES / "open_field.toml"), "--json", "--speed", "6",
          "--seed", "3", "--timeout", "300", "--run-dir", str(run_dir)],
         cwd=ROOT, capture_output=True, text=True, timeout=400,
     )  # fmt: skip
@@ -79,7 +83,8 @@ def test_the_whole_stack_runs_on_the_gateway_with_emulated_hardware(tmp_path: Pa
     changes, and the short course is still completed (in real time)."""
     run_dir = tmp_path / "run"
     done = subprocess.run(
-        [str(MAGELLAN), "sim", "--profile", "emulated", "--course", str(COURSES / "open_field.toml"), "--json",
+        [str(MAGELLAN), "sim", "--listen", FREE_PORT,
+         "--profile", "emulated", "--course", str(COURSES / "open_field.toml"), "--json",
          "--seed", "3", "--timeout", "200", "--run-dir", str(run_dir)],
         cwd=ROOT, capture_output=True, text=True, timeout=260,
     )  # fmt: skip
@@ -101,7 +106,8 @@ def test_a_1_5_m_gate_is_planned_and_driven(tmp_path: Path) -> None:
     configuration space for the rover's footprint): the planner routes through it, and the rover drives it."""
     course = COURSES / "tight_gate.toml"
     done = subprocess.run(
-        [str(MAGELLAN), "sim", "--course", str(course), "--json", "--seed", "3", "--timeout", "360",
+        [str(MAGELLAN), "sim", "--listen", FREE_PORT,
+         "--course", str(course), "--json", "--seed", "3", "--timeout", "360",
          "--run-dir", str(tmp_path / "run")],
         cwd=ROOT, capture_output=True, text=True, timeout=400,
     )  # fmt: skip

@@ -26,6 +26,9 @@ from schemas import keys
 from services.simulator.settings import COURSES
 
 ROOT = Path(__file__).resolve().parents[2]
+FREE_PORT = "tcp/127.0.0.1:0"
+"""The meeting point of a test's `magellan sim`: a free port, so a stack of the developer's own on 7447 does not
+refuse it."""
 MAGELLAN = Path(sys.executable).with_name("magellan")
 FULL = os.environ.get("MAGELLAN_FAULTS") == "full"
 OBSTACLE = """
@@ -60,7 +63,8 @@ def course_with(tmp_path: Path, name: str, extra: str) -> Path:
 
 def simulate(course: Path, run_dir: Path, timeout_s: float = 300.0) -> dict[str, Any]:
     done = subprocess.run(
-        [str(MAGELLAN), "sim", "--course", str(course), "--json", "--seed", "3", "--timeout", f"{timeout_s:g}",
+        [str(MAGELLAN), "sim", "--listen", FREE_PORT,
+         "--course", str(course), "--json", "--seed", "3", "--timeout", f"{timeout_s:g}",
          "--run-dir", str(run_dir)],
         cwd=ROOT, capture_output=True, text=True, timeout=360,
     )  # fmt: skip
