@@ -35,6 +35,7 @@ from schemas import keys
 from services.common.client import ServiceClient
 from services.common.session import open_session
 from services.common.settings import ZenohMode, ZenohSettings
+from services.launch import subscription
 from services.launch.profile import ROOT, Profile, ServiceSpec, expand
 
 DEFAULT_VARIABLES = {"lockstep": "false"}
@@ -123,7 +124,7 @@ class Launcher:
         self.health_seen: dict[str, float] = {}
         """Wall time of each service's last health message (the watchdog's input)."""
         self.watchdog_kills: list[tuple[str, float]] = []
-        self._health = self.session.declare_subscriber(keys.HEALTH.pattern(robot=robot), self._on_health)
+        self._health = self.session.declare_subscriber(subscription(keys.HEALTH, robot), self._on_health)
         self.colours = {s.name: COLOURS[i % len(COLOURS)] for i, s in enumerate(profile.services)}
         self.stopping = False
         self.lock = threading.Lock()

@@ -25,6 +25,7 @@ from schemas.messages import FsmState, RefereeReport
 from services.common.codec import DecodeError, decode
 from services.common.geomap import load_course
 from services.common.kinematics import seconds
+from services.launch import subscription
 from services.launch.launcher import Launcher
 from services.launch.profile import Profile, load_profile
 from services.launch.recorder import Recorder
@@ -92,8 +93,8 @@ def _watch(session: zenoh.Session, robot: str, progress: RunProgress) -> list[An
             progress.sim_time_s = max(progress.sim_time_s, seconds(report.header.stamp_ns))
 
     return [
-        session.declare_subscriber(keys.FSM_STATE.key(robot=robot), on_state),
-        session.declare_subscriber(keys.REFEREE.key(robot=robot), on_referee),
+        session.declare_subscriber(subscription(keys.FSM_STATE, robot), on_state),
+        session.declare_subscriber(subscription(keys.REFEREE, robot), on_referee),
     ]
 
 
