@@ -32,6 +32,12 @@ services:
     command: ["python", "-m", "services.orchestrator", "--mode", "client", "--connect", "tcp/router:7447", "--clock", "sim", "--set", "orchestrator.state_file=/var/lib/magellan/orchestrator-state.json", "--set", "orchestrator.action_timeout_s=60", "--set", "clock.lockstep=false"]
     restart: "on-failure"
     depends_on: [router, localization, planner, motion, vision]
+  bridge:
+    image: magellan:latest
+    command: ["python", "-m", "services.bridge", "--mode", "client", "--connect", "tcp/router:7447", "--clock", "sim", "--port", "8765", "--host", "0.0.0.0"]
+    restart: "on-failure"
+    depends_on: [router]
+    ports: ["127.0.0.1:8765:8765"]
   simulator:
     image: magellan:latest
     command: ["python", "-m", "services.simulator", "--mode", "client", "--connect", "tcp/router:7447", "--course", "/app/services/simulator/courses/robogames.toml", "--speed", "1", "--seed", "1", "--set", "simulator.lockstep=false"]

@@ -457,6 +457,22 @@ ACTIONS: tuple[ActionSpec, ...] = (
         fsm=False,
     ),
     ActionSpec(
+        "orchestrator",
+        "start",
+        NoParams,
+        "Press the robot's start button from afar (an operator's start).",
+        MachineState,
+        fsm=False,
+    ),
+    ActionSpec(
+        "orchestrator",
+        "stop",
+        NoParams,
+        "Press the robot's stop button from afar: a safe stop that resume leaves.",
+        MachineState,
+        fsm=False,
+    ),
+    ActionSpec(
         "orchestrator", "state", NoParams, "Current and previous state, timers and counters.", MachineStatus, fsm=False
     ),
     ActionSpec(

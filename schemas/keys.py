@@ -22,6 +22,7 @@ from schemas.messages import (
     CameraFrameHeader,
     Clock,
     ConditionEvent,
+    CostGrid,
     EStop,
     FsmState,
     FsmTransition,
@@ -45,7 +46,7 @@ DEFAULT_ROBOT = "bruce"
 
 EXECUTIVE = "executive"
 """Publisher name meaning 'the executive level': the gateway on the robot, the simulator in simulation."""
-SERVICES = ("orchestrator", "localization", "motion", "vision", "planner", "gateway", "simulator")
+SERVICES = ("orchestrator", "localization", "motion", "vision", "planner", "bridge", "gateway", "simulator")
 """Every service of the stack, in start order of the executive level last."""
 
 
@@ -167,6 +168,13 @@ POSE = _topic(
 )
 TARGET = _topic("state/target", TargetTrack, "vision", 10.0, "Tracked cone, body frame.")
 ROUTE = _topic("plan/route", Route, "planner", None, "Planned route as ENU segments, on each plan.", lossless=True)
+COSTMAP = _topic(
+    "plan/costmap",
+    CostGrid,
+    "planner",
+    None,
+    "The cost map (static and local layers) as a PNG grid, on change and every few seconds.",
+)
 WHEEL_SPEEDS = _topic(
     "actuators/wheel_speeds",
     WheelSpeedCommand,
@@ -292,6 +300,7 @@ REGISTRY_KEYS: tuple[KeySpec, ...] = (
     POSE,
     TARGET,
     ROUTE,
+    COSTMAP,
     WHEEL_SPEEDS,
     ESTOP,
     FSM_STATE,

@@ -201,6 +201,38 @@ class Route(Message):
         return self
 
 
+class CostCell(IntEnum):
+    """What one cell of ``CostGrid`` holds (the value of its byte)."""
+
+    FREE = 0
+    INFLATED = 50
+    """Free of obstacles, but too close to one for the robot's centre (the footprint and margin)."""
+    SEEN = 90
+    """An obstacle the sonar marked in the local layer."""
+    OBSTACLE = 100
+    """An obstacle of the map (the static layer)."""
+
+
+MAX_GRID_CELLS = 16_000_000
+
+
+class CostGrid(Message):
+    """The planner's cost map, static and local layers together, as a north-up 8-bit PNG of ``CostCell`` values.
+
+    Row 0 of the image is the northern edge; pixel (row, col) covers ENU x in
+    ``corner_east_m + col * resolution_m`` (one cell on) and y in ``corner_north_m - row * resolution_m``
+    (one cell down).
+    """
+
+    resolution_m: float = Field(gt=0.0, le=100.0, description="Edge of one cell, m.")
+    corner_east_m: float = Field(description="ENU x of the grid's north-west corner, m.")
+    corner_north_m: float = Field(description="ENU y of the grid's north-west corner, m.")
+    width: int = Field(ge=1, le=16_384, description="Columns.")
+    height: int = Field(ge=1, le=16_384, description="Rows.")
+    png_base64: str = Field(max_length=MAX_GRID_CELLS, description="The cells, a grey PNG, base64.")
+    version: int = Field(default=0, ge=0, description="Bumped by every change of the cost map.")
+
+
 # --------------------------------------------------------------------------- actuators
 
 MAX_WHEEL_SPEED_RPS = 200.0
@@ -413,6 +445,8 @@ __all__ = [
     "Clock",
     "ConditionEvent",
     "ConeResult",
+    "CostCell",
+    "CostGrid",
     "EStop",
     "EstimateStatus",
     "FilterKind",

@@ -133,13 +133,15 @@ def sim(
     listen: Annotated[
         str, typer.Option(help="the meeting point services and the Zenoh CLI connect to (port 0: a free one)")
     ] = (DEFAULT_LOCATOR),
+    bridge: Annotated[bool, typer.Option(help="serve the run live to Foxglove (the bridge)")] = True,
+    bridge_port: Annotated[int, typer.Option(help="the Foxglove bridge's WebSocket port (0: a free one)")] = 8765,
 ) -> None:
     """Run the simulated RoboMagellan course with every service as its own process; exit 0 if the destination
     cone was touched."""
     import datetime  # noqa: PLC0415
 
     from schemas.files import FileError  # noqa: PLC0415
-    from services.launch.launcher import EndpointTaken  # noqa: PLC0415
+    from services.launch.launcher import EndpointTaken, free_port  # noqa: PLC0415
     from services.launch.profile import load_profile  # noqa: PLC0415
     from services.launch.simrun import RunProgress, result_json, steps_in_lockstep  # noqa: PLC0415
     from services.launch.simrun import run as run_sim  # noqa: PLC0415
@@ -152,7 +154,9 @@ def sim(
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     directory = run_dir or Path("runs") / stamp
     chosen = course or BUILTIN_COURSE
-    status_line = errors.status(f"starting the stack for {chosen.name} ...")
+    port = (bridge_port or free_port()) if bridge else None
+    viewer = f" (live in Foxglove: ws://127.0.0.1:{port})" if port is not None else ""
+    status_line = errors.status(f"starting the stack for {chosen.name}{viewer} ...")
     if not as_json:
         status_line.start()
 
@@ -170,7 +174,7 @@ def sim(
         pace = speed if speed is not None else (0.0 if stepped else 6.0)
         result = run_sim(chosen, speed=pace, seed=seed, timeout_s=timeout, run_dir=directory, profile=profile,
                          echo=echo if verbose else None, on_progress=None if as_json else show,
-                         lockstep=stepped, listen=listen)  # fmt: skip
+                         lockstep=stepped, listen=listen, bridge_port=port)  # fmt: skip
     except EndpointTaken as error:
         status_line.stop()
         errors.print(f"[red]{error}[/red]")
@@ -218,6 +222,11 @@ def up(
     listen: Annotated[
         str, typer.Option(help="the meeting point services and the Zenoh CLI connect to (port 0: a free one)")
     ] = (DEFAULT_LOCATOR),
+    bridge_port: Annotated[int, typer.Option(help="{bridge_port}: the Foxglove bridge's port (0: a free one)")] = 8765,
+    with_services: Annotated[
+        list[str] | None, typer.Option("--with", help="also start this service the profile leaves off (bridge)")
+    ] = None,
+    without: Annotated[list[str] | None, typer.Option(help="leave this service of the profile out")] = None,
 ) -> None:
     """Run a launch profile with prefixed, coloured logs until Ctrl-C, then stop every service cleanly."""
     import datetime  # noqa: PLC0415
@@ -232,21 +241,26 @@ def up(
     except FileError as error:
         errors.print(str(error), markup=False, highlight=False)
         raise typer.Exit(2) from None
-    variables = {"course": str((course or BUILTIN_COURSE).resolve()), "speed": f"{speed:g}", "seed": str(seed)}
+    variables = {"course": str((course or BUILTIN_COURSE).resolve()), "speed": f"{speed:g}", "seed": str(seed),
+                 "bridge_port": str(bridge_port)}  # fmt: skip
     directory = Path("runs") / f"{spec.name}-{datetime.datetime.now().strftime('%Y%m%d-%H%M%S')}"
 
     def echo(name: str, colour: str, line: str) -> None:
         console.print(f"[{colour}]{name:>12s}[/{colour}] {line}", markup=True, highlight=False)
 
     try:
-        launcher = Launcher(spec, variables, directory, echo=echo, listen=listen)
-    except EndpointTaken as error:
+        launcher = Launcher(spec, variables, directory, echo=echo, listen=listen, include=with_services or (),
+                            exclude=without or ())  # fmt: skip
+    except (EndpointTaken, ValueError) as error:
         errors.print(f"[red]{error}[/red]")
         raise typer.Exit(2) from None
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     console.print(f"profile {spec.name} ({path}); meeting point {launcher.endpoint}; logs in {directory}; Ctrl-C stops")
+    if any(s.name == "bridge" for s in launcher.profile.services):
+        console.print(f"Foxglove: open ws://127.0.0.1:{launcher.variables['bridge_port']} "
+                      "(layout: deploy/foxglove/magellan.json)")  # fmt: skip
     code = 0
     try:
         launcher.start(progress=lambda line: console.print(f"[bold]{line}[/bold]"))
@@ -268,6 +282,7 @@ def record(
     connect: Annotated[str, typer.Option(help="Zenoh endpoint of the running stack")] = DEFAULT_LOCATOR,
     robot: Annotated[str, typer.Option(help="robot name")] = "bruce",
     duration: Annotated[float, typer.Option(help="seconds to record (0: until Ctrl-C)")] = 0.0,
+    clock: Annotated[str, typer.Option(help="log time: wall, or sim (sim/clock, for a simulated stack)")] = "wall",
 ) -> None:
     """Record every message of a running stack to MCAP (JSON with schemas; Foxglove opens it)."""
     from services.launch.recorder import Recorder  # noqa: PLC0415
@@ -277,7 +292,10 @@ def record(
     except zenoh.ZError as error:
         errors.print(f"[red]cannot reach {connect}: {error}[/red]")
         raise typer.Exit(3) from None
-    recorder = Recorder(session, output, robot=robot)
+    if clock not in ("wall", "sim"):
+        errors.print(f"[red]--clock is wall or sim, not {clock!r}[/red]")
+        raise typer.Exit(2)
+    recorder = Recorder(session, output, robot=robot, clock="sim" if clock == "sim" else "wall")
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     started = time.monotonic()
@@ -837,6 +855,22 @@ def deploy_compose(
     spec, path = load_profile(profile)
     output.write_text(compose_text(spec))
     console.print(f"wrote {output} from {path}")
+
+
+@deploy_app.command("foxglove")
+def deploy_foxglove(
+    output: Annotated[Path, typer.Option("--output", "-o", help="the layout file")] = Path(
+        "deploy/foxglove/magellan.json"
+    ),
+    robot: Annotated[str, typer.Option(help="the robot whose keys the panels show")] = "bruce",
+) -> None:
+    """Write the Foxglove layout (3D scene, camera, map, pose plot, FSM, buttons) for the live bridge and
+    recordings; import it in Foxglove with Layouts, Import from file."""
+    from services.bridge.layout import layout_json  # noqa: PLC0415
+
+    output.parent.mkdir(parents=True, exist_ok=True)
+    output.write_text(layout_json(robot))
+    console.print(f"wrote {output}")
 
 
 @fsm_app.command("check")

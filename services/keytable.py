@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from schemas import keys
 from schemas.keys import REGISTRY_KEYS, KeySpec
-from services import gateway, launch, localization, motion, orchestrator, planner, simulator, vision
+from services import bridge, gateway, launch, localization, motion, orchestrator, planner, simulator, vision
 from services.common.interface import EVERY_SERVICE, NODE_SUBSCRIBES, Interface
 
 COLUMNS = ("key", "kind", "model", "publisher", "subscribers", "rate (Hz)")
@@ -18,6 +18,7 @@ INTERFACES: tuple[Interface, ...] = (
     motion.INTERFACE,
     vision.INTERFACE,
     planner.INTERFACE,
+    bridge.INTERFACE,
     gateway.INTERFACE,
     simulator.INTERFACE,
     launch.INTERFACE,
@@ -53,10 +54,11 @@ def publishers(spec: KeySpec) -> str:
 
 
 def subscribers(spec: KeySpec) -> tuple[str, ...]:
-    """Who reads ``spec``, from the declarations."""
+    """Who reads ``spec``, from the declarations; the observers that read every topic (the bridge, like the
+    recorder) are left out of the topics' rows, where they would stand on every one."""
     if spec in NODE_SUBSCRIBES:
         return ("every service",)
-    return tuple(interface.name for interface in INTERFACES if interface.uses(spec))
+    return tuple(i.name for i in INTERFACES if i.uses(spec) and not (i.observes() and spec.kind is keys.KeyKind.TOPIC))
 
 
 def rows() -> list[tuple[str, ...]]:
@@ -67,7 +69,7 @@ def rows() -> list[tuple[str, ...]]:
             spec.kind.value + (" (sim only)" if spec.sim_only else ""),
             _model_name(spec),
             publishers(spec),
-            ", ".join(subscribers(spec)) or "(recorded only)",
+            ", ".join(subscribers(spec)) or "(viewers only)",
             _rate(spec),
         )
         for spec in REGISTRY_KEYS

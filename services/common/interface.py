@@ -22,6 +22,9 @@ EVERY_SERVICE = "{service}"
 NODE_SUBSCRIBES: tuple[KeySpec, ...] = (keys.SIM_CLOCK,)
 """Subscribed by the node itself, in any service (``sim/clock`` when the node follows the simulator)."""
 
+EVERY_TOPIC: tuple[KeySpec, ...] = tuple(spec for spec in keys.REGISTRY_KEYS if spec.kind is keys.KeyKind.TOPIC)
+"""Every topic of the registry: what an observer (the bridge) declares it subscribes."""
+
 
 @dataclass(frozen=True)
 class Interface:
@@ -58,6 +61,10 @@ class Interface:
     def topics(self) -> tuple[KeySpec, ...]:
         """The service's own topics: what it publishes beyond the per-service keys every node has."""
         return tuple(spec for spec in self.publishes() if spec.publisher != EVERY_SERVICE)
+
+    def observes(self) -> bool:
+        """Reads every topic (an observer such as the bridge: ``Node.tap``)."""
+        return set(EVERY_TOPIC) <= set(self.subscribes)
 
     def may_subscribe(self, spec: KeySpec) -> bool:
         """Whether the declaration covers a subscription to ``spec``."""

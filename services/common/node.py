@@ -47,7 +47,7 @@ from services.common.client import ServiceClient
 from services.common.clock import SimClock, TimerSet, TimeSource, WallClock
 from services.common.codec import Counters, DecodeError, decode, encode
 from services.common.errors import ActionError
-from services.common.interface import Interface
+from services.common.interface import EVERY_TOPIC, Interface
 from services.common.kinematics import NS_PER_S
 from services.common.lockstep import Inbox, KeyFilter, StepStats, merge_counts, settle, wait_for
 from services.common.session import open_session
@@ -408,6 +408,16 @@ class Node:
         self._subscribes.add(expression)
         if counted:
             self.subscribed.add(expression)
+
+    def tap(self, callback: Callable[[zenoh.Sample], None]) -> None:
+        """Every sample on the robot's keys, raw and unvalidated, to ``callback`` on Zenoh's thread (an observer
+        such as the bridge, which forwards payloads as they are). The interface must declare every topic."""
+        if self.interface is not None:
+            missing = [spec.template for spec in EVERY_TOPIC if not self.interface.may_subscribe(spec)]
+            if missing:
+                raise ValueError(f"{self.name} taps every key but does not declare {', '.join(missing)}")
+        self._declared.append(self.session.declare_subscriber(f"{keys.ROOT}/{self.robot}/**", callback))
+        self._subscribes.update(spec.pattern(robot=self.robot) for spec in EVERY_TOPIC)
 
     def watch(self, spec: KeySpec, callback: Callable[[zenoh.Sample], None], **parts: str) -> None:
         """Follow the liveliness tokens of ``spec`` (missing parts are wildcards): PUT when one appears, DELETE

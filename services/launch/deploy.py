@@ -26,6 +26,8 @@ UNIT_PREFIX = "magellan-"
 TARGET = "magellan.target"
 SETTINGS = "/etc/magellan/robot.toml"
 ZENOH_SERVICE_CONFIG = "/etc/magellan/zenoh/robot-service.json5"
+ZENOH_CONFIGS = {"bridge": "/etc/magellan/zenoh/robot-bridge.json5"}
+"""A service whose Zenoh login differs from the others' (the bridge acts with an operator's rights at most)."""
 ZENOH_ROUTER_CONFIG = "/etc/magellan/zenoh/robot-router.json5"
 STATE_DIR = "magellan"
 DEVICES = ("/dev/magellan-motor", "/dev/magellan-sensor", "/dev/magellan-gps", "/dev/video0")
@@ -40,6 +42,7 @@ LEVELS = {
     "planner": "functional",
     "motion": "functional",
     "vision": "functional",
+    "bridge": "viewing",
 }
 
 HARDENING = """\
@@ -74,7 +77,7 @@ WorkingDirectory={prefix}
 ReadOnlyPaths={prefix}"""
 
 
-ROBOT_VARIABLES = {"course": "/etc/magellan/course.toml", "seed": "1", "speed": "1"}
+ROBOT_VARIABLES = {"course": "/etc/magellan/course.toml", "seed": "1", "speed": "1", "bridge_port": "8765"}
 """The robot's values of the profile variables: the competition's course file (map, origin, mission)."""
 
 
@@ -108,13 +111,17 @@ def _devices(spec: ServiceSpec) -> str:
 
 
 LOOPBACK_ONLY = "IPAddressDeny=any\nIPAddressAllow=localhost"
+SERVING = ("bridge",)
+"""Services a laptop on the Wi-Fi connects to directly (the bridge's WebSocket): no loopback-only rule."""
+SERVES_WIFI = "IPAddressDeny=any\nIPAddressAllow=localhost link-local 10.0.0.0/8 172.16.0.0/12 192.168.0.0/16"
 """A service only talks to the router on loopback; a laptop joins through the router, never a service."""
 
 
 def service_unit(spec: ServiceSpec, prefix: Path, variables: dict[str, str]) -> Unit:
     """The unit of one profile service."""
     after = " ".join(_unit_name(dep) for dep in spec.depends_on)
-    args = ["--settings", SETTINGS, "--config", ZENOH_SERVICE_CONFIG, *expand(spec.args, variables)]
+    zenoh_config = ZENOH_CONFIGS.get(spec.name, ZENOH_SERVICE_CONFIG)
+    args = ["--settings", SETTINGS, "--config", zenoh_config, *expand(spec.args, variables)]
     for key, value in spec.settings.items():
         args += ["--set", f"{key}={expand([value], variables)[0]}"]
     environment = " ".join(f"{k}={_quote(v)}" for k, v in sorted(spec.env.items()))
@@ -145,7 +152,7 @@ TimeoutStartSec=90
 TimeoutStopSec=10
 KillSignal=SIGINT
 MemoryMax={MEMORY_MAX}
-{LOOPBACK_ONLY}
+{SERVES_WIFI if spec.name in SERVING else LOOPBACK_ONLY}
 {_devices(spec)}
 {HARDENING.format(state=STATE_DIR, prefix=prefix)}
 
@@ -194,7 +201,7 @@ WantedBy={TARGET}
 
 def target_unit(profile: Profile) -> Unit:
     """``magellan.target``: the whole stack, started at boot."""
-    wants = " ".join([_unit_name("router"), *(_unit_name(s.name) for s in profile.order())])
+    wants = " ".join([_unit_name("router"), *(_unit_name(s.name) for s in profile.order() if s.enabled)])
     text = f"""\
 # The Magellan stack. Rendered by `magellan deploy systemd`.
 [Unit]
@@ -240,7 +247,7 @@ def write_systemd(profile: Profile, prefix: Path, output: Path, variables: dict[
 COMPOSE_ROUTER = "router"
 COMPOSE_PORT = 7447
 COMPOSE_VARIABLES = {"course": "/app/services/simulator/courses/robogames.toml", "speed": "1", "seed": "1",
-                     "lockstep": "false", "run_dir": "/var/lib/magellan"}  # fmt: skip
+                     "lockstep": "false", "run_dir": "/var/lib/magellan", "bridge_port": "8765"}  # fmt: skip
 
 
 def compose_text(profile: Profile) -> str:
@@ -265,6 +272,8 @@ def compose_text(profile: Profile) -> str:
     for spec in profile.order():
         args = ["python", "-m", spec.module, "--mode", "client", "--connect", endpoint,
                 *expand(spec.args, COMPOSE_VARIABLES)]  # fmt: skip
+        if spec.name in SERVING:
+            args += ["--host", "0.0.0.0"]  # inside its container, published on the host's port
         for key, value in spec.settings.items():
             args += ["--set", f"{key}={expand([value], COMPOSE_VARIABLES)[0]}"]
         lines += [
@@ -274,6 +283,9 @@ def compose_text(profile: Profile) -> str:
             f"    restart: {json.dumps(spec.restart)}",
             f"    depends_on: [{', '.join([COMPOSE_ROUTER, *spec.depends_on])}]",
         ]
+        if spec.name in SERVING:
+            port = COMPOSE_VARIABLES["bridge_port"]
+            lines.append(f'    ports: ["127.0.0.1:{port}:{port}"]')
         if spec.env:
             lines.append("    environment:")
             lines += [f"      {k}: {json.dumps(v)}" for k, v in sorted(spec.env.items())]

@@ -24,7 +24,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
@@ -38,7 +38,7 @@ from services.common.settings import ZenohMode, ZenohSettings
 from services.launch import subscription
 from services.launch.profile import ROOT, Profile, ServiceSpec, expand
 
-DEFAULT_VARIABLES = {"lockstep": "false"}
+DEFAULT_VARIABLES = {"lockstep": "false", "bridge_port": "8765"}
 """Profile variables a caller may leave out."""
 
 COLOURS = ("cyan", "magenta", "green", "yellow", "blue", "red", "bright_cyan", "bright_magenta")
@@ -52,11 +52,21 @@ def free_port() -> int:
         return port
 
 
+MEETING_POINT_HINT = (
+    "another `magellan up` or `magellan sim`, or a Zenoh router, listens there; stop it, or pass "
+    "--listen tcp/HOST:PORT (and connect there)"
+)
+BRIDGE_HINT = (
+    "another stack's Foxglove bridge, or another program, listens there; stop it, or pass --bridge-port PORT "
+    "(0: a free one) or --no-bridge"
+)
+
+
 class EndpointTaken(RuntimeError):
-    """The meeting point's endpoint is in use: another stack, or a Zenoh router, listens there."""
+    """An endpoint the stack would listen on (the meeting point, the bridge's port) is in use."""
 
 
-def check_free(endpoint: str) -> None:
+def check_free(endpoint: str, *, what: str = "the meeting point", hint: str = MEETING_POINT_HINT) -> None:
     """``EndpointTaken`` if something already listens on a ``tcp/HOST:PORT`` endpoint (port 0 is always free)."""
     match = re.fullmatch(r"tcp/(\[?[^\]]+?\]?):(\d+)", endpoint)
     if match is None or match[2] == "0":
@@ -68,10 +78,7 @@ def check_free(endpoint: str) -> None:
         try:
             sock.bind((host, port))
         except OSError as error:
-            raise EndpointTaken(
-                f"the meeting point {endpoint} is taken ({error.strerror}): another `magellan up` or `magellan sim`, "
-                f"or a Zenoh router, listens there; stop it, or pass --listen tcp/{host}:PORT (and connect there)"
-            ) from None
+            raise EndpointTaken(f"{what} {endpoint} is taken ({error.strerror}): {hint}") from None
 
 
 def _ports(profile: Profile) -> dict[str, str]:
@@ -106,9 +113,13 @@ class Launcher:
         echo: Callable[[str, str, str], None] | None = None,
         listen: str | None = None,
         mode: ZenohMode = ZenohMode.PEER,
+        include: Collection[str] = (),
+        exclude: Collection[str] = (),
     ) -> None:
         """``listen`` and ``mode``: the meeting point (default a peer on a free loopback port; a router on a
-        routable address where services run on several hosts or network namespaces)."""
+        routable address where services run on several hosts or network namespaces). ``include``: services
+        of the profile that are not enabled to start too; ``exclude``: services to leave out."""
+        profile = profile.select(include=include, exclude=exclude)
         self.profile, self.run_dir = profile, run_dir
         self.variables = {"run_dir": str(run_dir.resolve()), **DEFAULT_VARIABLES, **variables, **_ports(profile)}
         self.robot = robot
@@ -118,6 +129,11 @@ class Launcher:
             listen = f"tcp/127.0.0.1:{free_port()}"  # services must be told a port they can connect to
         self.endpoint = listen
         check_free(self.endpoint)
+        if self.variables["bridge_port"] == "0":
+            self.variables["bridge_port"] = str(free_port())
+        if any(s.name == "bridge" for s in profile.services):
+            check_free(f"tcp/127.0.0.1:{self.variables['bridge_port']}", what="the Foxglove bridge's port",
+                       hint=BRIDGE_HINT)  # fmt: skip
         self.session: zenoh.Session = open_session(ZenohSettings(mode=mode, listen=[self.endpoint], connect=[]))
         self.client = ServiceClient(self.session, robot=robot, caller="launcher")
         self.running: dict[str, Running] = {}

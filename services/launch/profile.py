@@ -4,13 +4,15 @@ A profile lists services, each with its module, arguments, extra settings
 (``--set`` pairs), environment, restart policy and the services it waits
 for. ``{course}``, ``{speed}``, ``{seed}`` and ``{run_dir}`` in arguments,
 settings and environment are replaced by the run's values, and each
-``{port_NAME}`` by a free loopback port (one per name). ``load_profile`` refuses a bad file with its
+``{port_NAME}`` by a free loopback port (one per name). A service with ``enabled = false`` (the robot's
+bridge) starts only when named (``Profile.select``). ``load_profile`` refuses a bad file with its
 path, line and reason; a dependency on an unknown service or a cycle is
 refused the same way.
 """
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from pathlib import Path
 from typing import Literal, Self
 
@@ -40,6 +42,11 @@ class ServiceSpec(Model):
         le=600.0,
         description="kill and restart (by the restart policy) a service whose health is silent this long, s",
     )
+    enabled: bool = Field(
+        default=True,
+        description="started with the profile; false: only when named (magellan up --with NAME), and its systemd "
+        "unit is rendered but not wanted by magellan.target (systemctl enable it)",
+    )
     wrapper: list[str] = Field(
         default_factory=list,
         max_length=16,
@@ -67,6 +74,22 @@ class Profile(Model):
                 raise ValueError(f"{service.name} depends on unknown {', '.join(sorted(unknown))}")
         self.order()  # raises on a cycle
         return self
+
+    def select(self, *, include: Collection[str] = (), exclude: Collection[str] = ()) -> Profile:
+        """The profile with its enabled services and those in ``include``, less those in ``exclude``; a name it
+        does not have, or leaving out a service another one depends on, is refused (``ValueError``)."""
+        names = {s.name for s in self.services}
+        unknown = (set(include) | set(exclude)) - names
+        if unknown:
+            raise ValueError(f"profile {self.name} has no service {', '.join(sorted(unknown))} "
+                             f"(it has {', '.join(s.name for s in self.services)})")  # fmt: skip
+        chosen = [s for s in self.services if (s.enabled or s.name in include) and s.name not in exclude]
+        kept = {s.name for s in chosen}
+        for service in chosen:
+            needed = set(service.depends_on) - kept
+            if needed:
+                raise ValueError(f"{service.name} depends on {', '.join(sorted(needed))}, which is left out")
+        return self.model_copy(update={"services": chosen})
 
     def order(self) -> list[ServiceSpec]:
         """The services, each after those it depends on."""

@@ -1,12 +1,15 @@
 """Record every message on a robot's keys to an MCAP file that Foxglove opens and renders.
 
 Each key is a channel with ``message_encoding = "json"`` and the JSON Schema
-of its model (``schemas.keys``). Beside the project's own messages, three
-channels in Foxglove's schemas make the standard panels work: the camera as
-``foxglove.CompressedImage`` (on the camera key itself, with the frame's
-``CameraFrameHeader`` kept as ``magellan_header`` for replay), the GPS as
-``foxglove.LocationFix`` (``<gps key>/foxglove``, for the Map panel) and the
-pose as ``foxglove.PoseInFrame`` (``<pose key>/foxglove``, for the 3D panel).
+of its model (``schemas.keys``); beside them, the same Foxglove views the live
+bridge streams, from the same code (``services/bridge/views.py``: the camera
+as ``foxglove.CompressedImage`` on the camera key itself, with the frame's
+``CameraFrameHeader`` kept as ``magellan_header`` for replay; the map fix,
+poses, transforms, route, sonar, cone and cost map below their keys), so a
+layout made live works on a recording and back.
+Log time is the simulated clock in a simulated run (``clock="sim"``: the last
+``sim/clock`` heard, 0 before the first; a 6 minute simulated run plays back
+as 6 minutes, whatever speed it ran at), the wall clock otherwise (the robot).
 Samples are queued from Zenoh's threads and written by one writer thread;
 ``counts`` says what was seen per key, ``dropped`` what could not be written,
 and ``missing()`` compares what was seen with what each publisher says it
@@ -15,7 +18,6 @@ sent in its health counters (``out.<key>``).
 
 from __future__ import annotations
 
-import base64
 import json
 import queue
 import threading
@@ -23,70 +25,36 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import zenoh
 from mcap.writer import Writer
 
 from schemas import keys
 from schemas.keys import ROOT as KEY_ROOT
-
-TIME_SCHEMA = {
-    "type": "object",
-    "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0}},
-}
-FOXGLOVE: dict[str, dict[str, Any]] = {
-    "foxglove.CompressedImage": {
-        "title": "foxglove.CompressedImage",
-        "type": "object",
-        "properties": {
-            "timestamp": TIME_SCHEMA,
-            "frame_id": {"type": "string"},
-            "data": {"type": "string", "contentEncoding": "base64"},
-            "format": {"type": "string"},
-            "magellan_header": {"type": "object", "description": "The frame's CameraFrameHeader (for replay)."},
-        },
-    },
-    "foxglove.LocationFix": {
-        "title": "foxglove.LocationFix",
-        "type": "object",
-        "properties": {
-            "timestamp": TIME_SCHEMA,
-            "frame_id": {"type": "string"},
-            "latitude": {"type": "number"},
-            "longitude": {"type": "number"},
-            "altitude": {"type": "number"},
-            "position_covariance": {"type": "array", "items": {"type": "number"}, "minItems": 9, "maxItems": 9},
-            "position_covariance_type": {"type": "integer"},
-        },
-    },
-    "foxglove.PoseInFrame": {
-        "title": "foxglove.PoseInFrame",
-        "type": "object",
-        "properties": {
-            "timestamp": TIME_SCHEMA,
-            "frame_id": {"type": "string"},
-            "pose": {
-                "type": "object",
-                "properties": {
-                    "position": {"type": "object", "properties": {a: {"type": "number"} for a in "xyz"}},
-                    "orientation": {"type": "object", "properties": {a: {"type": "number"} for a in "xyzw"}},
-                },
-            },
-        },
-    },
-}
-
-
-def _stamp(ns: int) -> dict[str, int]:
-    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+from schemas.messages import Clock
+from schemas.robot import RobotDescription
+from services.bridge.views import View, Views
 
 
 class Recorder:
     """Subscribes to ``magellan/<robot>/**`` on a session and writes an MCAP file until ``close``."""
 
-    def __init__(self, session: zenoh.Session, path: Path, *, robot: str = "bruce") -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        path: Path,
+        *,
+        robot: str = "bruce",
+        rover: RobotDescription | None = None,
+        clock: Literal["sim", "wall"] = "wall",
+    ) -> None:
+        """``rover``: the robot description the views draw with (default: the simulated rover's); ``clock``:
+        the log time, the wall clock or the simulated one (``sim/clock``; 0 until it is first heard)."""
         self.path = path
+        self.views = Views(rover or RobotDescription())
+        self.sim_ns: int | None = 0 if clock == "sim" else None
+        """The simulated time last heard on ``sim/clock`` (the log time), None on the wall clock."""
         self.stream = path.open("wb")
         self.writer = Writer(self.stream)
         self.writer.start(profile="", library="magellan")
@@ -139,41 +107,26 @@ class Recorder:
                 self.dropped += 1
 
     def _record(
-        self, key: str, spec: keys.KeySpec | None, payload: bytes, attachment: bytes | None, log_ns: int, seq: int
+        self, key: str, spec: keys.KeySpec | None, payload: bytes, attachment: bytes | None, received_ns: int, seq: int
     ) -> None:
-        if spec is keys.CAMERA and attachment is not None:
-            header = json.loads(attachment)
-            stamp = int(header["header"]["stamp_ns"])
-            image = {"timestamp": _stamp(stamp), "frame_id": "camera", "format": "jpeg",
-                     "data": base64.b64encode(payload).decode(), "magellan_header": header}  # fmt: skip
-            channel = self._channel(key, "foxglove.CompressedImage", lambda: FOXGLOVE["foxglove.CompressedImage"])
-            self.writer.add_message(channel, log_ns, json.dumps(image).encode(), stamp, seq)
-            return
+        if spec is keys.SIM_CLOCK and self.sim_ns is not None:
+            self.sim_ns = max(self.sim_ns, Clock.model_validate_json(payload).sim_time_ns)
+        log_ns = received_ns if self.sim_ns is None else self.sim_ns
         if spec is None or spec.model is None:
             channel = self._channel(key, "bytes", lambda: {"type": "object"})
             data = payload if payload[:1] in (b"{", b"[") else json.dumps({"bytes": payload.hex()}).encode()
             self.writer.add_message(channel, log_ns, data, log_ns, seq)
             return
-        message = json.loads(payload) if payload else {}
-        stamp = int(message.get("header", {}).get("stamp_ns", log_ns)) if isinstance(message, dict) else log_ns
-        if spec is keys.HEALTH and isinstance(message, dict) and "service" in message:
-            self.health[message["service"]] = (dict(message.get("counters", {})), Counter(self.counts))
-        model = spec.model
-        channel = self._channel(key, model.__name__, model.model_json_schema)
-        self.writer.add_message(channel, log_ns, payload or b"{}", stamp, seq)
-        if spec is keys.GPS:
-            fix = {"timestamp": _stamp(stamp), "frame_id": "wgs84", "latitude": message["latitude_deg"],
-                   "longitude": message["longitude_deg"], "altitude": message.get("altitude_m", 0.0),
-                   "position_covariance": message.get("position_covariance_m2", [0.0] * 9),
-                   "position_covariance_type": 3}  # fmt: skip
-            extra = self._channel(f"{key}/foxglove", "foxglove.LocationFix", lambda: FOXGLOVE["foxglove.LocationFix"])
-            self.writer.add_message(extra, log_ns, json.dumps(fix).encode(), stamp, seq)
-        elif spec is keys.POSE:
-            p, q = message["position_m"], message["orientation"]
-            pose = {"timestamp": _stamp(stamp), "frame_id": "enu",
-                    "pose": {"position": p, "orientation": {a: q[a] for a in "xyzw"}}}  # fmt: skip
-            extra = self._channel(f"{key}/foxglove", "foxglove.PoseInFrame", lambda: FOXGLOVE["foxglove.PoseInFrame"])
-            self.writer.add_message(extra, log_ns, json.dumps(pose).encode(), stamp, seq)
+        views = self.views.derive(spec, key, payload, attachment)
+        if spec is not keys.CAMERA:
+            if spec is keys.HEALTH:
+                message = json.loads(payload)
+                if isinstance(message, dict) and "service" in message:
+                    self.health[message["service"]] = (dict(message.get("counters", {})), Counter(self.counts))
+            views.insert(0, View(key, spec.model.__name__, payload or b"{}", log_ns))
+        for view in views:
+            channel = self._channel(view.topic, view.schema_name, view.schema)
+            self.writer.add_message(channel, log_ns, view.data, view.stamp_ns or log_ns, seq)
 
     def missing(self) -> dict[str, int]:
         """Per key with one publisher: what its publisher said it sent (its last health report) that was not

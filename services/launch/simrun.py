@@ -113,20 +113,26 @@ def run(  # noqa: PLR0915  # the run from start to report, in the order it happe
     during: Callable[[Launcher, RunProgress], None] | None = None,
     lockstep: bool = False,
     listen: str | None = None,
+    bridge_port: int | None = None,
 ) -> RunResult:
     """One simulated run; the referee's result. ``launcher_options`` go to the ``Launcher`` (its meeting point);
     ``during`` is called with the launcher and the progress every 0.2 s of the run (fault injection).
     ``lockstep``: the simulator steps only when every service has consumed the step and presses start itself,
     so the same course and seed give the same run (``speed`` then caps the pace; 0 is as fast as it goes);
     ignored for a profile that cannot (``steps_in_lockstep``). ``listen``: the meeting point (default a free
-    loopback port, so that runs can go side by side; ``magellan sim`` passes 7447)."""
+    loopback port, so that runs can go side by side; ``magellan sim`` passes 7447). ``bridge_port``: the
+    Foxglove bridge's port (0: a free one); None leaves the bridge out (evaluations, tests)."""
     course_model, _map = load_course(course)
     spec, _path = load_profile(profile) if not isinstance(profile, Profile) else (profile, None)
     lockstep = lockstep and steps_in_lockstep(spec)
     variables = {"course": str(course.resolve()), "speed": f"{speed:g}", "seed": str(seed),
                  "lockstep": "true" if lockstep else "false"}  # fmt: skip
+    with_bridge = bridge_port is not None and any(s.name == "bridge" for s in spec.services)
+    if with_bridge:
+        variables["bridge_port"] = str(bridge_port)
     started = time.monotonic()
-    options = {"listen": listen, **(launcher_options or {})}
+    options: dict[str, Any] = {"listen": listen, "exclude": () if with_bridge else _bridge(spec),
+                               **(launcher_options or {})}  # fmt: skip
     launcher = Launcher(spec, variables, run_dir, robot=robot, echo=echo, **options)
     progress = RunProgress()
     recorder: Recorder | None = None
@@ -135,7 +141,8 @@ def run(  # noqa: PLR0915  # the run from start to report, in the order it happe
     final: RefereeReport | None = None
     cpu: dict[str, float] = {}
     try:
-        recorder = Recorder(launcher.session, run_dir / "run.mcap", robot=robot)
+        recorder = Recorder(launcher.session, run_dir / "run.mcap", robot=robot,
+                            clock="sim" if _follows_sim_clock(spec) else "wall")  # fmt: skip
         subscribers = _watch(launcher.session, robot, progress)
         launcher.start(timeout_s=min(120.0, timeout_s))
         deadline = started + timeout_s
@@ -192,6 +199,16 @@ def run(  # noqa: PLR0915  # the run from start to report, in the order it happe
         cpu_s=cpu,
         messages_missing=recorder.missing(),
     )
+
+
+def _follows_sim_clock(profile: Profile) -> bool:
+    """Whether a profile's services run on the simulated clock (``sim``; not ``emulated``, on the wall clock)."""
+    return any(" ".join(s.args[i : i + 2]) == "--clock sim" for s in profile.services for i in range(len(s.args)))
+
+
+def _bridge(profile: Profile) -> tuple[str, ...]:
+    """The bridge, if the profile has one (what a run without a viewer leaves out)."""
+    return tuple(s.name for s in profile.services if s.name == "bridge")
 
 
 def steps_in_lockstep(profile: Profile) -> bool:

@@ -378,13 +378,24 @@ def build(node: Node, settings: OrchestratorSettings) -> None:
             counters=dict(machine.counters),
         )
 
-    def stop(_params: Params) -> MachineState:
+    def safe_stop(_params: Params) -> MachineState:
         orchestrator.events.put(("safe_stop", "safe stop requested by an operator"))
         return MachineState(state=SAFE_STOP)
 
+    def press(button: str) -> Callable[[Params], MachineState]:
+        def pressed(_params: Params) -> MachineState:
+            """The button goes down and up again, as a finger would press it: one evaluation sees it held."""
+            orchestrator.events.put(("buttons", Buttons(header=node.header(), **{button: True})))
+            orchestrator.events.put(("buttons", Buttons(header=node.header())))
+            return MachineState(state=orchestrator.machine.state)
+
+        return pressed
+
     node.serve("resume", resume)
     node.serve("state", state)
-    node.serve("safe_stop", stop)
+    node.serve("safe_stop", safe_stop)
+    node.serve("start", press("start"))
+    node.serve("stop", press("stop"))
     node.worker(orchestrator.loop, name="fsm")
     log.info("mission %s: %d states, initial %s", table.fsm, len(spec.states), spec.initial)
 

@@ -3,13 +3,15 @@
 Plans from the latest pose on ``state/pose`` to a cone, a point, or the
 next cone of the order, and publishes the route as ENU line segments on
 ``plan/route``. The sonar scans (``sensors/sonar``) mark and clear the local
-obstacle layer; obstacles motion reports (``add_obstacle``) are marked too
+obstacle layer; the cost map (both layers) goes out on ``plan/costmap`` when it changes (and every
+``costmap_repeat_s``, for a viewer that joins late); obstacles motion reports (``add_obstacle``) are marked too
 and trigger a replan of the current goal. ``clear_obstacles`` forgets the
 layer; ``skip_cone`` gives up a bonus cone (never the destination).
 """
 
 from __future__ import annotations
 
+import base64
 import itertools
 import logging
 import math
@@ -18,6 +20,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import cv2
+import numpy as np
 
 from schemas import keys
 from schemas.base import Point2
@@ -34,11 +39,11 @@ from schemas.catalog import (
     SetMap,
 )
 from schemas.files import GeoPoint, Mission, load_mission
-from schemas.messages import PoseWithCovariance, Route, Segment, SonarScan
+from schemas.messages import CostCell, CostGrid, PoseWithCovariance, Route, Segment, SonarScan
 from schemas.robot import RobotDescription
 from services.common.errors import ActionError, StartupError
 from services.common.geomap import GeoMap, geodetic_to_enu, load_course, load_map
-from services.common.kinematics import seconds, yaw_of
+from services.common.kinematics import NS_PER_S, seconds, yaw_of
 from services.common.node import Node
 from services.common.service import Flag, service_main
 from services.planner import INTERFACE
@@ -106,6 +111,9 @@ class Planner:
         self.route: list[Point] = []
         self.lock = threading.Lock()
         self.route_pub = node.publisher(keys.ROUTE)
+        self.costmap_pub = node.publisher(keys.COSTMAP)
+        self.costmap_sent: tuple[int, np.ndarray] | None = None
+        """The last cost map published: when (ns on the node's clock), and its cells."""
         self.route_ready = node.raises("route_ready")
         self.no_route = node.raises("no_route")
         self.complete = node.raises("mission_complete")
@@ -278,6 +286,36 @@ class Planner:
             self.node.counters.add("local_layer_cleared")
             return ObstaclesCleared(cleared_marks=marked)
 
+    def cells(self) -> np.ndarray:
+        """The cost map as ``CostCell`` bytes: the map's obstacles, the sonar's marks, the inflation round both."""
+        costmap = self.costmap
+        seen = costmap.local | costmap.layer.occupied(self.now_s())
+        cells = np.full(costmap.static.shape, CostCell.FREE, np.uint8)
+        cells[~costmap.free] = CostCell.INFLATED
+        cells[seen] = CostCell.SEEN
+        cells[costmap.static] = CostCell.OBSTACLE
+        return cells
+
+    def publish_costmap(self, now_ns: int) -> None:
+        """Publish the cost map if it changed since the last time, or if it was last sent ``costmap_repeat_s`` ago."""
+        with self.lock:
+            cells, costmap = self.cells(), self.costmap
+        last = self.costmap_sent
+        if (
+            last is not None
+            and now_ns - last[0] < self.table.costmap_repeat_s * NS_PER_S
+            and np.array_equal(last[1], cells)
+        ):
+            return
+        ok, png = cv2.imencode(".png", cells)
+        if not ok:  # pragma: no cover - a uint8 image always encodes
+            return
+        self.costmap_pub.put(CostGrid(
+            header=self.node.header(), resolution_m=costmap.mpp, corner_east_m=costmap.corner_east,
+            corner_north_m=costmap.corner_north, width=cells.shape[1], height=cells.shape[0],
+            png_base64=base64.b64encode(png.tobytes()).decode(), version=costmap.version))  # fmt: skip
+        self.costmap_sent = (now_ns, cells)
+
     def skip_cone(self, _params: Any) -> ConeSkipped:
         """Give up the current cone of the order if it is a bonus cone; the destination is never skipped."""
         with self.lock:
@@ -317,6 +355,7 @@ def build(node: Node, settings: PlannerSettings) -> None:
     node.serve("next_cone", planner.next_cone)
     node.serve("clear_obstacles", planner.clear_obstacles)
     node.serve("skip_cone", planner.skip_cone)
+    node.every(settings.planner.costmap_period_s, planner.publish_costmap, name="costmap")
     planner.complete.publish(False)
     planner.route_ready.publish(False)
     log.info("map %dx%d px at %.2f m, %d cones, planner %s", *planner.costmap.free.shape[::-1],

@@ -43,6 +43,12 @@ class PlannerTable(Section):
         description="Berth: the full clearance cost reaches this many pose standard deviations beyond the footprint.",
     )
     max_berth_m: float = Field(default=1.0, ge=0.0, le=5.0, description="The berth's cap, m.")
+    costmap_period_s: float = Field(
+        default=1.0, gt=0.0, le=60.0, description="How often the cost map is looked at for a change to publish, s."
+    )
+    costmap_repeat_s: float = Field(
+        default=10.0, gt=0.0, le=3600.0, description="The cost map is published again after this long unchanged, s."
+    )
     obstacle_lifetime_s: float = Field(
         default=30.0, gt=0.0, le=3600.0, description="A sonar mark not seen again for this long is forgotten, s."
     )

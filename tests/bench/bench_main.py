@@ -26,7 +26,16 @@ def main() -> int:
     args = parser.parse_args()
     magellan = Path(sys.executable).with_name("magellan")
     with tempfile.TemporaryDirectory() as tmp:
-        command = [str(magellan), "sim", "--json", "--speed", f"{args.speed:g}", "--seed", str(args.seed)]
+        command = [
+            str(magellan),
+            "sim",
+            "--json",
+            "--speed",
+            f"{args.speed:g}",
+            "--seed",
+            str(args.seed),
+            "--no-bridge",
+        ]
         command += ["--run-dir", str(Path(tmp) / "run")] + (["--course", str(args.course)] if args.course else [])
         print(f"  running {' '.join(command[1:])} ...", file=sys.stderr, flush=True)
         done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=900)

@@ -76,6 +76,17 @@ EXAMPLES: dict[type[Model], Model] = {
         covariance_m2=[0.1, 0, 0, 0.1],
     ),
     messages.Segment: messages.Segment(start=Point2(x_m=0, y_m=0), end=Point2(x_m=10, y_m=0)),
+    messages.CostGrid: messages.CostGrid(
+        header=H,
+        resolution_m=0.25,
+        corner_east_m=-70.0,
+        corner_north_m=52.5,
+        width=2,
+        height=1,
+        # a 2x1 grey PNG: one free cell, one obstacle
+        png_base64="iVBORw0KGgoAAAANSUhEUgAAAAIAAAABCAAAAADRSSBWAAAAC0lEQVQIHWNkSAEAAGoAZmjcpF8AAAAASUVORK5CYII=",
+        version=3,
+    ),
     messages.Route: messages.Route(
         header=H,
         segments=[

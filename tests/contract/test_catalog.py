@@ -25,7 +25,7 @@ def test_every_action_declares_a_result_model_and_typed_failures(spec: catalog.A
 def test_the_fsm_library_has_no_operator_actions() -> None:
     library = Library.offline()
     operator = {(a.service, a.name) for a in catalog.ACTIONS if not a.fsm}
-    assert operator == {("orchestrator", "resume"), ("orchestrator", "state"), ("orchestrator", "safe_stop")}
+    assert operator == {("orchestrator", name) for name in ("resume", "state", "safe_stop", "start", "stop")}
     assert not operator & set(library.actions)
     assert ("planner", "plan_route") in library.actions
 

@@ -68,7 +68,7 @@ def test_eval_runs_generated_courses_and_matches_magellan_sim(tmp_path: Path) ->
     assert loose.returncode == 0
     # eval's figures are what magellan sim --json gives for the same course and seed (lockstep: the same run)
     first = next(row for row in rows if row["course"] == "open_0043")
-    single = magellan("sim", "--listen", FREE_PORT,
+    single = magellan("sim", "--listen", FREE_PORT, "--no-bridge",
                       "--course", first["course_path"], "--seed", "1", "--json", "--timeout", "400",
                       "--run-dir", str(tmp_path / "single"), timeout_s=500)  # fmt: skip
     result = json.loads(single.stdout.strip().splitlines()[-1])

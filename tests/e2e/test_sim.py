@@ -25,7 +25,7 @@ MAGELLAN = Path(sys.executable).with_name("magellan")
 def test_magellan_sim_touches_the_destination_and_records_everything(tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
     done = subprocess.run(
-        [str(MAGELLAN), "sim", "--listen", FREE_PORT,
+        [str(MAGELLAN), "sim", "--listen", FREE_PORT, "--bridge-port", "0",
          "--course", str(COURSES / "open_field.toml"), "--json", "--speed", "6",
          "--seed", "3", "--timeout", "300", "--run-dir", str(run_dir)],
         cwd=ROOT, capture_output=True, text=True, timeout=400,
@@ -46,10 +46,12 @@ def test_magellan_sim_touches_the_destination_and_records_everything(tmp_path: P
     # the recording, read back with the mcap reader
     counts: Counter[str] = Counter()
     schemas: dict[str, tuple[str, str]] = {}
+    log_times: list[int] = []
     with Path(result["recording"]).open("rb") as stream:
         reader = make_reader(stream)
         for schema, channel, message in reader.iter_messages():
             counts[channel.topic] += 1
+            log_times.append(message.log_time)
             schemas[channel.topic] = (schema.name, schema.encoding) if schema else ("", "")
             if channel.topic == keys.CAMERA.key() and counts[channel.topic] == 1:
                 image = json.loads(message.data)
@@ -61,7 +63,14 @@ def test_magellan_sim_touches_the_destination_and_records_everything(tmp_path: P
     assert counts[pose] >= 0.9 * 50 * sim_s
     assert counts[camera] >= 0.9 * 10 * sim_s
     assert counts[wheels] >= 0.8 * 20 * sim_s
-    assert sum(counts.values()) == result["messages_recorded"] + counts[gps_fox] + counts[pose_fox]
+    views = sum(n for topic, n in counts.items() if "/foxglove" in topic)
+    assert sum(counts.values()) == result["messages_recorded"] + views
+    # log time is the simulated clock: the recording spans the simulated run, not the (shorter) wall time
+    span_s = (max(log_times) - min(log_times)) / 1e9
+    print(f"recording spans {span_s:.1f} s of log time; {sim_s:.1f} s simulated in {result['wall_s']:.1f} s wall")
+    assert abs(span_s - sim_s) <= 0.05 * sim_s + 2.0 and abs(span_s - result["wall_s"]) > 0.2 * sim_s
+    assert counts[f"{keys.ROUTE.key()}/foxglove"] >= 1 and counts[f"{keys.COSTMAP.key()}/foxglove"] >= 1
+    assert (run_dir / "bridge.log").stat().st_size > 0 and "Foxglove: ws://" in (run_dir / "bridge.log").read_text()
     assert schemas[camera] == ("foxglove.CompressedImage", "jsonschema")
     assert schemas[gps_fox] == ("foxglove.LocationFix", "jsonschema")
     assert schemas[pose_fox] == ("foxglove.PoseInFrame", "jsonschema")
@@ -83,7 +92,7 @@ def test_the_whole_stack_runs_on_the_gateway_with_emulated_hardware(tmp_path: Pa
     changes, and the short course is still completed (in real time)."""
     run_dir = tmp_path / "run"
     done = subprocess.run(
-        [str(MAGELLAN), "sim", "--listen", FREE_PORT,
+        [str(MAGELLAN), "sim", "--listen", FREE_PORT, "--no-bridge",
          "--profile", "emulated", "--course", str(COURSES / "open_field.toml"), "--json",
          "--seed", "3", "--timeout", "200", "--run-dir", str(run_dir)],
         cwd=ROOT, capture_output=True, text=True, timeout=260,
@@ -106,7 +115,7 @@ def test_a_1_5_m_gate_is_planned_and_driven(tmp_path: Path) -> None:
     configuration space for the rover's footprint): the planner routes through it, and the rover drives it."""
     course = COURSES / "tight_gate.toml"
     done = subprocess.run(
-        [str(MAGELLAN), "sim", "--listen", FREE_PORT,
+        [str(MAGELLAN), "sim", "--listen", FREE_PORT, "--no-bridge",
          "--course", str(course), "--json", "--seed", "3", "--timeout", "360",
          "--run-dir", str(tmp_path / "run")],
         cwd=ROOT, capture_output=True, text=True, timeout=400,

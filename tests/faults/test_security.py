@@ -159,3 +159,64 @@ def test_the_router_refuses_a_wrong_password_and_a_tls_client_without_a_certific
     with pytest.raises(zenoh.ZError):  # no credentials at all
         secure.session("robot-service-secure", **{"transport/auth/usrpwd/user": None,
                                                   "transport/auth/usrpwd/password": None})  # fmt: skip
+
+
+def _bridge(secure: Secure, login: str, port: int) -> subprocess.Popen[bytes]:
+    """A bridge process logged in to the secure router as ``login`` (operator or viewer)."""
+    text = secure.profile("robot-bridge-secure", **{"CHANGE-ME-operator": PASSWORDS["operator"]}).read_text()
+    if login != "operator":
+        text = text.replace('user: "operator"', f'user: "{login}"').replace(PASSWORDS["operator"], PASSWORDS[login])
+    config = secure.dir / f"bridge-{login}.json5"
+    config.write_text(text)
+    command = [sys.executable, "-m", "services.bridge", "--config", str(config), "--port", str(port),
+               "--set", "bridge.action_timeout_s=3"]  # fmt: skip
+    with (secure.dir / f"bridge-{login}.log").open("wb") as log:
+        return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
+
+
+@pytest.mark.timeout(120)
+def test_the_bridge_has_its_logins_rights_a_viewers_estop_is_refused_an_operators_goes_through(secure: Secure) -> None:
+    from tests.integration.foxglove_client import FoxgloveClient  # noqa: PLC0415
+
+    robot = secure.session("robot-service-secure")
+    calls: list[str] = []
+    action = keys.ACTION.key(robot="bruce", service="orchestrator", name="safe_stop")
+
+    def answer(query: zenoh.Query) -> None:
+        calls.append(str(query.key_expr))
+        reply = {"service": "orchestrator", "action": "safe_stop", "ok": True, "result": {"state": "safe_stop"}}
+        query.reply(query.key_expr, json.dumps(reply).encode())
+
+    queryable = robot.declare_queryable(action, answer)
+    ports = {"viewer": free_port(), "operator": free_port()}
+    bridges = {login: _bridge(secure, login, port) for login, port in ports.items()}
+    clients: list[FoxgloveClient] = []
+    try:
+        for port in ports.values():
+            wait_listening(port, what="a bridge's WebSocket")
+        outcome = {}
+        for login, port in ports.items():
+            client = FoxgloveClient(f"ws://127.0.0.1:{port}")
+            clients.append(client)
+            client.wait_for(lambda c=client: "estop" in c.services, 10, "the bridge's services")
+            before = len(calls)
+            outcome[login] = (*client.answer(client.call("estop"), timeout_s=15), len(calls) - before)
+        print(f"{'bridge login':<14s} {'e-stop answered':>16s} {'reached the orchestrator':>26s}")
+        for login, (ok, _message, reached) in outcome.items():
+            print(f"{login:<14s} {ok!s:>16s} {reached:>26d}")
+        ok, message, reached = outcome["viewer"]
+        assert not ok and reached == 0 and "may not request actions" in message, message
+        ok, message, reached = outcome["operator"]
+        assert ok and message == {"state": "safe_stop"} and reached == 1, message
+    finally:
+        for client in clients:
+            client.close()
+        for process in bridges.values():
+            process.send_signal(signal.SIGINT)
+            try:
+                process.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait(timeout=5)
+        queryable.undeclare()
+        robot.close()

@@ -63,7 +63,7 @@ def course_with(tmp_path: Path, name: str, extra: str) -> Path:
 
 def simulate(course: Path, run_dir: Path, timeout_s: float = 300.0) -> dict[str, Any]:
     done = subprocess.run(
-        [str(MAGELLAN), "sim", "--listen", FREE_PORT,
+        [str(MAGELLAN), "sim", "--listen", FREE_PORT, "--no-bridge",
          "--course", str(course), "--json", "--seed", "3", "--timeout", f"{timeout_s:g}",
          "--run-dir", str(run_dir)],
         cwd=ROOT, capture_output=True, text=True, timeout=360,

@@ -37,7 +37,8 @@ def test_service_starts_answers_and_stops(hub: Hub, name: str, module: str) -> N
     assert len({entry.name for entry in registry.actions}) == len(registry.actions)
     interface = importlib.import_module(DECLARED_IN[name]).INTERFACE
     subscribed = {keys.find_spec(pattern) for pattern in registry.subscribes} - set(NODE_SUBSCRIBES)
-    assert subscribed == set(interface.subscribes), "the key table is built from the declaration: keep it true"
+    declared = set(interface.subscribes) - set(NODE_SUBSCRIBES)
+    assert subscribed == declared, "the key table is built from the declaration: keep it true"
     published = {keys.find_spec(key) for key in registry.publishes}
     assert None not in published and published <= set(interface.publishes())
     code, seconds = service.stop(signal.SIGINT)
