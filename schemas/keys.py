@@ -37,6 +37,7 @@ from schemas.messages import (
     SonarScan,
     StepDone,
     TargetTrack,
+    TrackingReference,
     WheelOdometry,
     WheelSpeedCommand,
 )
@@ -175,6 +176,13 @@ COSTMAP = _topic(
     None,
     "The cost map (static and local layers) as a PNG grid, on change and every few seconds.",
 )
+REFERENCE = _topic(
+    "motion/reference",
+    TrackingReference,
+    "motion",
+    20.0,
+    "The virtual robot motion steers for, each step while it follows a route (once more when it stops).",
+)
 WHEEL_SPEEDS = _topic(
     "actuators/wheel_speeds",
     WheelSpeedCommand,
@@ -301,6 +309,7 @@ REGISTRY_KEYS: tuple[KeySpec, ...] = (
     TARGET,
     ROUTE,
     COSTMAP,
+    REFERENCE,
     WHEEL_SPEEDS,
     ESTOP,
     FSM_STATE,

@@ -238,6 +238,17 @@ class CostGrid(Message):
 MAX_WHEEL_SPEED_RPS = 200.0
 
 
+class TrackingReference(Message):
+    """Motion's virtual robot (the reference of Eqs. 7-12) while it follows a route, ENU."""
+
+    following: bool = Field(description="A route is being followed; false: no reference (the rest is stale).")
+    avoiding: bool = Field(default=False, description="The DVZ is deformed: the reference has left the segment.")
+    x_m: float = 0.0
+    y_m: float = 0.0
+    yaw_rad: float = Field(default=0.0, ge=-7.0, le=7.0)
+    speed_mps: float = Field(default=0.0, description="v_r, the virtual robot's speed.")
+
+
 class WheelSpeedCommand(Message):
     """Wheel angular-speed setpoints for the MRAC controller (Eq. 23), rad/s."""
 
@@ -468,6 +479,7 @@ __all__ = [
     "SonarScan",
     "StepDone",
     "TargetTrack",
+    "TrackingReference",
     "WheelOdometry",
     "WheelSpeedCommand",
 ]

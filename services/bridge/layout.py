@@ -6,7 +6,7 @@ robot's frames, following ``base_link``); the camera with the tracked cone's
 box; the map with the GPS fixes; a plot of the estimated against the true
 position (simulation); the FSM's state over time; one button per Foxglove
 service of the bridge; and the raw FSM state. Topics are the robot's keys, so
-message paths quote them (``"magellan/bruce/state/pose".position_m.x``).
+message paths quote them (``"<pose key>".position_m.x``).
 """
 
 from __future__ import annotations
@@ -33,9 +33,9 @@ def _path(topic: str, field: str) -> str:
 
 
 def scene(robot: str) -> fl.ThreeDeePanel:
-    """Map, route, sonar, cone and robot in the ``map`` frame, the camera following ``base_link``."""
-    scenes = [(keys.ROUTE, "/foxglove"), (keys.SONAR, "/foxglove"), (keys.TARGET, "/foxglove"),
-              (keys.COSTMAP, "/foxglove/local")]  # fmt: skip
+    """Map, route, virtual robot, sonar, cone and robot in the ``map`` frame, the camera following ``base_link``."""
+    scenes = [(keys.ROUTE, "/foxglove"), (keys.REFERENCE, "/foxglove"), (keys.SONAR, "/foxglove"),
+              (keys.TARGET, "/foxglove"), (keys.COSTMAP, "/foxglove/local")]  # fmt: skip
     topics: dict[str, fl.BaseRendererTopicSettings] = {
         _topic(spec, robot, suffix): fl.BaseRendererSceneUpdateTopicSettings(visible=True) for spec, suffix in scenes
     }

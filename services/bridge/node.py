@@ -128,6 +128,10 @@ class Bridge:
     # ------------------------------------------------------------------ out (the worker)
 
     def channel(self, topic: str, schema_name: str, schema: Callable[[], dict[str, Any]]) -> foxglove.Channel:
+        with self.lock:  # the worker and a resend for a new subscriber may both ask first
+            return self._channel(topic, schema_name, schema)
+
+    def _channel(self, topic: str, schema_name: str, schema: Callable[[], dict[str, Any]]) -> foxglove.Channel:
         channel = self.channels.get(topic)
         if channel is None:
             described = foxglove.Schema(name=schema_name, encoding="jsonschema", data=json.dumps(schema()).encode())

@@ -19,6 +19,8 @@ topic                                     schema                       from
 ``<ground truth key>/foxglove``           ``foxglove.PoseInFrame``      the true pose (simulation)
 ``<route key>/foxglove``                  ``foxglove.SceneUpdate``      the route as a line strip, an arrow at
                                                                        each waypoint, the goal
+``<reference key>/foxglove``              ``foxglove.SceneUpdate``      motion's virtual robot, an arrow (orange
+                                                                       while it goes round an obstacle)
 ``<sonar key>/foxglove``                  ``foxglove.SceneUpdate``      the 11 rays in ``base_link`` (red: an echo)
 ``<target key>/foxglove``                 ``foxglove.SceneUpdate``      the tracked cone in ``base_link``
 ``<costmap key>/foxglove``                ``foxglove.Grid``             the cost map (``CostCell`` values)
@@ -60,6 +62,7 @@ from schemas.messages import (
     Route,
     SonarScan,
     TargetTrack,
+    TrackingReference,
 )
 from schemas.robot import RobotDescription
 
@@ -79,6 +82,8 @@ ECHO_COLOUR: Colour = {"r": 1.0, "g": 0.2, "b": 0.1, "a": 0.9}
 QUIET_COLOUR: Colour = {"r": 0.6, "g": 0.6, "b": 0.6, "a": 0.5}
 CONE_COLOUR: Colour = {"r": 1.0, "g": 0.45, "b": 0.0, "a": 0.9}
 LOCAL_COLOUR: Colour = {"r": 0.9, "g": 0.1, "b": 0.6, "a": 0.8}
+REFERENCE_COLOUR: Colour = {"r": 0.2, "g": 0.8, "b": 0.3, "a": 0.9}
+AVOIDING_COLOUR: Colour = {"r": 1.0, "g": 0.6, "b": 0.0, "a": 0.9}
 
 
 @functools.cache
@@ -289,6 +294,17 @@ class Views:
         entity = _entity(ns, MAP, "route", lines=[_line(points, ROUTE_COLOUR)], arrows=arrows, spheres=[goal])
         yield View(f"{key}/foxglove", "foxglove.SceneUpdate", _scene([entity]), ns)
 
+    def _reference(self, key: str, reference: TrackingReference) -> Iterator[View]:
+        ns = reference.header.stamp_ns
+        if not reference.following:
+            yield View(f"{key}/foxglove", "foxglove.SceneUpdate", _scene([], ["virtual_robot"], ns), ns)
+            return
+        arrow = {"pose": _pose(reference.x_m, reference.y_m, 0.3, reference.yaw_rad), "shaft_length": 0.5,
+                 "shaft_diameter": 0.1, "head_length": 0.3, "head_diameter": 0.3,
+                 "color": AVOIDING_COLOUR if reference.avoiding else REFERENCE_COLOUR}  # fmt: skip
+        entity = _entity(ns, MAP, "virtual_robot", arrows=[arrow])
+        yield View(f"{key}/foxglove", "foxglove.SceneUpdate", _scene([entity]), ns)
+
     def _costmap(self, key: str, grid: CostGrid) -> Iterator[View]:
         ns = grid.header.stamp_ns
         png = np.frombuffer(base64.b64decode(grid.png_base64, validate=True), np.uint8)
@@ -318,6 +334,7 @@ _HANDLERS: dict[str, Any] = {
     keys.GROUND_TRUTH.template: Views._truth,
     keys.TARGET.template: Views._target,
     keys.ROUTE.template: Views._route,
+    keys.REFERENCE.template: Views._reference,
     keys.COSTMAP.template: Views._costmap,
 }
 """Which keys have views, and the method that derives them."""

@@ -15,7 +15,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import zenoh
 
@@ -114,6 +114,7 @@ def run(  # noqa: PLR0915  # the run from start to report, in the order it happe
     lockstep: bool = False,
     listen: str | None = None,
     bridge_port: int | None = None,
+    log_clock: Literal["sim", "wall"] | None = None,
 ) -> RunResult:
     """One simulated run; the referee's result. ``launcher_options`` go to the ``Launcher`` (its meeting point);
     ``during`` is called with the launcher and the progress every 0.2 s of the run (fault injection).
@@ -121,7 +122,9 @@ def run(  # noqa: PLR0915  # the run from start to report, in the order it happe
     so the same course and seed give the same run (``speed`` then caps the pace; 0 is as fast as it goes);
     ignored for a profile that cannot (``steps_in_lockstep``). ``listen``: the meeting point (default a free
     loopback port, so that runs can go side by side; ``magellan sim`` passes 7447). ``bridge_port``: the
-    Foxglove bridge's port (0: a free one); None leaves the bridge out (evaluations, tests)."""
+    Foxglove bridge's port (0: a free one); None leaves the bridge out (evaluations, tests). ``log_clock``: the
+    recording's log time (default the simulated clock when the services follow it; ``wall`` for an analysis of
+    wall-clock latencies, as the fault tests make)."""
     course_model, _map = load_course(course)
     spec, _path = load_profile(profile) if not isinstance(profile, Profile) else (profile, None)
     lockstep = lockstep and steps_in_lockstep(spec)
@@ -142,7 +145,7 @@ def run(  # noqa: PLR0915  # the run from start to report, in the order it happe
     cpu: dict[str, float] = {}
     try:
         recorder = Recorder(launcher.session, run_dir / "run.mcap", robot=robot,
-                            clock="sim" if _follows_sim_clock(spec) else "wall")  # fmt: skip
+                            clock=log_clock or ("sim" if _follows_sim_clock(spec) else "wall"))  # fmt: skip
         subscribers = _watch(launcher.session, robot, progress)
         launcher.start(timeout_s=min(120.0, timeout_s))
         deadline = started + timeout_s

@@ -31,7 +31,16 @@ from schemas.catalog import (
     Speed,
     SpeedSet,
 )
-from schemas.messages import Bumper, EStop, PoseWithCovariance, Route, SonarScan, TargetTrack, WheelSpeedCommand
+from schemas.messages import (
+    Bumper,
+    EStop,
+    PoseWithCovariance,
+    Route,
+    SonarScan,
+    TargetTrack,
+    TrackingReference,
+    WheelSpeedCommand,
+)
 from schemas.robot import RobotDescription
 from services.common.errors import ActionError, ActionFailed, ActionUnavailable
 from services.common.kinematics import seconds, yaw_of
@@ -39,6 +48,7 @@ from services.common.node import Node
 from services.common.service import service_main
 from services.motion import INTERFACE
 from services.motion.core import Mode, MotionCore, Pose
+from services.motion.laws import wrap
 from services.motion.settings import MotionSettings, MotionTable
 
 NAME = "motion"
@@ -73,6 +83,8 @@ class Motion:
         self.sonar_stuck: list[int] = []
         self.last_step_ns: int | None = None
         self.out = node.publisher(keys.WHEEL_SPEEDS)
+        self.reference_out = node.publisher(keys.REFERENCE)
+        self.was_following = False
         self.reports: queue.Queue[tuple[float, float]] = queue.Queue(maxsize=100)
         names = ("segment_done", "route_done", "strayed_from_route", "near_target", "contact", "stalled",
                  "obstacle_detected", "obstacle_cleared", "backed_up")  # fmt: skip
@@ -186,8 +198,16 @@ class Motion:
             output = self.core.step(now, pose, dt)
             mode, obstacle, stalled = self.core.mode, self.core.obstacle.active, self.core.stalled
             off_route = self.core.off_route_m(pose) if pose else None
+            reference, avoiding, speed = self.core.reference, self.core.avoiding, self.core.v_r
         left, right = (0.0, 0.0) if self.estop else (output.left_rps, output.right_rps)
         self.out.put(WheelSpeedCommand(header=self.node.header(frame_id="base_link"), left_rps=left, right_rps=right))
+        following = mode is Mode.FOLLOW
+        if following or self.was_following:  # each step while following, and once to say it stopped
+            x, y, yaw = reference
+            self.reference_out.put(TrackingReference(header=self.node.header(), following=following,
+                                                     avoiding=avoiding, x_m=x, y_m=y, yaw_rad=wrap(yaw),
+                                                     speed_mps=speed))  # fmt: skip
+        self.was_following = following
         events = output.events
         c = self.conditions
         if events.segment_done:

@@ -87,6 +87,9 @@ EXAMPLES: dict[type[Model], Model] = {
         png_base64="iVBORw0KGgoAAAANSUhEUgAAAAIAAAABCAAAAADRSSBWAAAAC0lEQVQIHWNkSAEAAGoAZmjcpF8AAAAASUVORK5CYII=",
         version=3,
     ),
+    messages.TrackingReference: messages.TrackingReference(
+        header=H, following=True, avoiding=False, x_m=3.5, y_m=-1.25, yaw_rad=0.4, speed_mps=1.0
+    ),
     messages.Route: messages.Route(
         header=H,
         segments=[

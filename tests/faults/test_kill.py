@@ -115,7 +115,7 @@ def test_a_service_dies_or_hangs_mid_run_and_the_mission_still_touches_the_desti
 ) -> None:
     fault = Injector(service, signal.Signals[sig])
     result = run(COURSES / "open_field.toml", speed=6.0, seed=3, timeout_s=300.0, run_dir=tmp_path / "run",
-                 during=fault)  # fmt: skip
+                 during=fault, log_clock="wall")  # fmt: skip  # latencies are measured on the wall clock
     assert fault.at_wall_ns is not None, "the fault was never injected"
     figures = analyse(Path(result.recording), fault)
     print(f"{sig} {service}: {json.dumps(figures)}; restarts {fault.restarts}; "

@@ -31,6 +31,9 @@ class Message:
     log_time_ns: int
     data: bytes
     received_ns: int
+    """When the frame was read, monotonic ns."""
+    received_wall_ns: int
+    """The same on the wall clock (to compare with a wall-clock stamp in the payload)."""
 
     def json(self) -> Any:
         return json.loads(self.data)
@@ -91,7 +94,8 @@ class FoxgloveClient:
         if opcode == MESSAGE_DATA:
             subscription, log_time = struct.unpack_from("<IQ", frame, 1)
             channel = self.channels.get(self._subscriptions.get(subscription, -1), {})
-            self.messages.append(Message(channel.get("topic", "?"), log_time, bytes(frame[13:]), time.monotonic_ns()))
+            self.messages.append(Message(channel.get("topic", "?"), log_time, bytes(frame[13:]), time.monotonic_ns(),
+                                         time.time_ns()))  # fmt: skip
         elif opcode == SERVICE_RESPONSE:
             _service, call, length = struct.unpack_from("<III", frame, 1)
             self.responses[call] = (True, json.loads(bytes(frame[13 + length :]) or b"null"))

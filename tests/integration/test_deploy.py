@@ -56,6 +56,26 @@ def test_the_units_cover_the_robot_profile_in_order(units: Path) -> None:
     assert "DeviceAllow=/dev/magellan-motor rw" in gateway and "SupplementaryGroups=dialout" in gateway
     assert "DeviceAllow" not in motion and "PrivateDevices=yes" in motion  # only the gateway sees devices
     assert f"ExecStart={ROOT}/.venv/bin/python -m services.gateway --settings /etc/magellan/robot.toml" in gateway
+    # the bridge: rendered, off until enabled (the target does not want it), on its own login, serving the Wi-Fi
+    bridge = (units / "magellan-bridge.service").read_text()
+    wants = next(line for line in (units / "magellan.target").read_text().splitlines() if line.startswith("Wants="))
+    assert "magellan-bridge.service" not in wants and "magellan-orchestrator.service" in wants
+    assert "WantedBy=magellan.target" in bridge  # so that systemctl enable turns it on
+    assert "--config /etc/magellan/zenoh/robot-bridge.json5" in bridge and "--host 0.0.0.0" in bridge
+    assert "IPAddressAllow=localhost link-local" in bridge and "IPAddressAllow=localhost\n" in motion + "\n"
+
+
+def test_a_profile_starts_its_enabled_services_and_names_what_it_cannot_leave_out() -> None:
+    robot, _ = load_profile("robot")
+    assert "bridge" not in {s.name for s in robot.select().services}
+    assert "bridge" in {s.name for s in robot.select(include=["bridge"]).services}
+    sim, _ = load_profile("sim")
+    assert "bridge" in {s.name for s in sim.select().services}
+    assert "bridge" not in {s.name for s in sim.select(exclude=["bridge"]).services}
+    with pytest.raises(ValueError, match="has no service lidar"):
+        sim.select(include=["lidar"])
+    with pytest.raises(ValueError, match="orchestrator depends on planner, which is left out"):
+        sim.select(exclude=["planner"])
 
 
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze is not installed here")

@@ -61,6 +61,14 @@ def test_the_readme_zenoh_lines_work_as_written_against_magellan_up(tmp_path: Pa
         taken = subprocess.run([str(MAGELLAN), "sim", "--timeout", "30"], cwd=tmp_path, capture_output=True,
                                text=True, timeout=60, env=env, check=False)  # fmt: skip
         assert taken.returncode == 2 and "is taken" in taken.stderr and "--listen" in taken.stderr, taken.stderr
+        # the Foxglove bridge of `magellan up sim` holds 8765: a second stack elsewhere says so about its bridge
+        elsewhere = [str(MAGELLAN), "sim", "--listen", "tcp/127.0.0.1:0", "--timeout", "30"]
+        bridge = subprocess.run(
+            elsewhere, cwd=tmp_path, capture_output=True, text=True, timeout=60, env=env, check=False
+        )
+        assert bridge.returncode == 2 and "bridge's port" in bridge.stderr and "--bridge-port" in bridge.stderr, (
+            bridge.stderr
+        )
 
         subscribe = pick(lines, " subscribe ")
         watcher = subprocess.Popen([str(ZENOH), *subscribe[1:]], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,

@@ -24,6 +24,7 @@ from schemas.messages import (
     Segment,
     SonarScan,
     TargetTrack,
+    TrackingReference,
 )
 from schemas.robot import RobotDescription
 from services.bridge.views import CONE_HEIGHT_M, View, Views, foxglove_schema
@@ -143,3 +144,17 @@ def test_gps_is_a_location_fix_and_a_bad_payload_gives_no_view() -> None:
     assert derive(Views(ROVER), keys.GPS, b'{"latitude_deg": 300}') == {}
     assert derive(Views(ROVER), keys.GPS, b"not json") == {}
     assert Views(ROVER).derive(keys.CAMERA, keys.CAMERA.key(), b"jpeg", None) == []
+
+
+def test_the_virtual_robot_is_an_arrow_in_map_orange_while_it_avoids_and_deleted_when_motion_stops() -> None:
+    views = Views(ROVER)
+    reference = TrackingReference(header=header(), following=True, x_m=2.0, y_m=1.0, yaw_rad=math.pi / 2)
+    (entity,) = derive(views, keys.REFERENCE, reference)[f"{keys.REFERENCE.key()}/foxglove"]["entities"]
+    (arrow,) = entity["arrows"]
+    assert entity["frame_id"] == "map" and arrow["pose"]["position"]["x"] == 2.0
+    assert arrow["pose"]["orientation"]["z"] == pytest.approx(math.sin(math.pi / 4)) and arrow["color"]["g"] > 0.7
+    avoiding = reference.model_copy(update={"avoiding": True})
+    (entity,) = derive(views, keys.REFERENCE, avoiding)[f"{keys.REFERENCE.key()}/foxglove"]["entities"]
+    assert entity["arrows"][0]["color"]["r"] == 1.0
+    stopped = derive(views, keys.REFERENCE, TrackingReference(header=header(), following=False))
+    assert stopped[f"{keys.REFERENCE.key()}/foxglove"]["deletions"][0]["id"] == "virtual_robot"
