@@ -86,6 +86,11 @@ REFERENCE_COLOUR: Colour = {"r": 0.2, "g": 0.8, "b": 0.3, "a": 0.9}
 AVOIDING_COLOUR: Colour = {"r": 1.0, "g": 0.6, "b": 0.0, "a": 0.9}
 
 
+def is_view(topic: str) -> bool:
+    """Whether a channel is a view (``<key>/foxglove...``), not a key's own (what a replay leaves out)."""
+    return "/foxglove/" in f"{topic}/"
+
+
 @functools.cache
 def foxglove_schema(name: str) -> dict[str, Any]:
     """Foxglove's JSON Schema of ``foxglove.NAME``."""

@@ -4,7 +4,7 @@ Every channel of the project's own keys is put back on its key with its
 recorded payload, in log-time order, paced by ``speed`` (0: as fast as it
 can). Camera frames come back as JPEG bytes with their ``CameraFrameHeader``
 attachment, exactly as the simulator and the gateway publish them. The
-Foxglove copies (``.../foxglove``) are not replayed. ``only`` restricts the
+Foxglove views (``<key>/foxglove...``) are not replayed. ``only`` restricts the
 replay to keys containing any of the given parts (``sensors/`` replays the
 sensor stream, so a service can be run again on recorded data).
 """
@@ -23,6 +23,7 @@ from mcap.reader import make_reader
 
 from schemas import keys
 from schemas.files import FileError
+from services.bridge.views import is_view
 from services.common.kinematics import seconds
 
 
@@ -48,7 +49,7 @@ def replay(
             started = time.monotonic()
             for _schema, channel, message in messages:
                 topic = channel.topic
-                if topic.endswith("/foxglove") or (only and not any(part in topic for part in only)):
+                if is_view(topic) or (only and not any(part in topic for part in only)):
                     continue
                 if first_log is None:
                     first_log = message.log_time

@@ -23,6 +23,7 @@ from mcap.reader import make_reader
 
 from schemas import keys
 from schemas.files import FileError
+from services.bridge.views import is_view
 from services.common.geomap import geodetic_to_enu, load_course
 from services.common.kinematics import seconds
 
@@ -31,7 +32,7 @@ def _messages(path: Path, wanted: set[str]) -> Iterator[tuple[str, dict[str, Any
     with path.open("rb") as stream:
         for _schema, channel, message in make_reader(stream).iter_messages(log_time_order=True):
             spec = keys.find_spec(channel.topic)
-            if spec is not None and spec.template in wanted and not channel.topic.endswith("/foxglove"):
+            if spec is not None and spec.template in wanted and not is_view(channel.topic):
                 yield spec.template, json.loads(message.data)
 
 

@@ -65,7 +65,7 @@ def latency(samples: int, rate_hz: float) -> dict[str, list[float]]:
     publisher_session = zenoh.open(peer)
     publisher = publisher_session.declare_publisher(POSE)
     bridge = subprocess.Popen([sys.executable, "-m", "services.bridge", "--connect", f"tcp/127.0.0.1:{zport}",
-                               "--port", str(wport), "--set", 'bridge.rates_hz={"state/pose": 10000}',
+                               "--port", str(wport), "--set", 'bridge.rates_hz={"state/pose" = 10000}',
                                "--log-level", "WARNING"], cwd=ROOT)  # fmt: skip
     try:
         deadline = time.monotonic() + 30
@@ -149,10 +149,21 @@ def simulated_run(course: Path, bridge: bool, run_dir: Path) -> dict[str, Any]:
         watcher.start()
     out, _ = process.communicate(timeout=1000)
     stop.set()
-    watcher.join(timeout=10)
+    if bridge:
+        watcher.join(timeout=10)
     result: dict[str, Any] = json.loads(out.strip().splitlines()[-1])
     result["client"] = got
     return result
+
+
+def print_latency(hops: dict[str, list[float]]) -> None:
+    print("bench_bridge: latency, pose published -> received, ms (same run, same clock)")
+    print(f"{'path':36s} {'received':>9s} {'p50':>7s} {'p90':>7s} {'p99':>7s} {'max':>7s}")
+    for name, values in hops.items():
+        print(f"{name:36s} {len(values):>9d} {percentile(values, 0.5):7.2f} {percentile(values, 0.9):7.2f} "
+              f"{percentile(values, 0.99):7.2f} {max(values):7.2f}")  # fmt: skip
+    bare, bridged = hops["zenoh hop (bare subscriber)"], hops["through the bridge to a WebSocket"]
+    print(f"the bridge adds {percentile(bridged, 0.5) - percentile(bare, 0.5):.2f} ms at p50")
 
 
 def main() -> int:
@@ -160,19 +171,13 @@ def main() -> int:
     parser.add_argument("--course", type=Path, default=BUILTIN_COURSE)
     parser.add_argument("--runs", type=int, default=2, help="runs with the bridge off, and as many on")
     parser.add_argument("--samples", type=int, default=2000)
+    parser.add_argument("--skip-latency", action="store_true", help="only the simulated runs")
     parser.add_argument("--rate", type=float, default=50.0, help="poses per second in the latency test")
     args = parser.parse_args()
 
-    print(f"  latency: {args.samples} poses at {args.rate:g} Hz ...", file=sys.stderr, flush=True)
-    hops = latency(args.samples, args.rate)
-    print("bench_bridge: latency, pose published -> received, ms (same run, same clock)")
-    print(f"{'path':36s} {'received':>9s} {'p50':>7s} {'p90':>7s} {'p99':>7s} {'max':>7s}")
-    for name, values in hops.items():
-        print(f"{name:36s} {len(values):>9d} {percentile(values, 0.5):7.2f} {percentile(values, 0.9):7.2f} "
-              f"{percentile(values, 0.99):7.2f} {max(values):7.2f}")  # fmt: skip
-    bare, bridged = hops["zenoh hop (bare subscriber)"], hops["through the bridge to a WebSocket"]
-    added = percentile(bridged, 0.5) - percentile(bare, 0.5)
-    print(f"the bridge adds {added:.2f} ms at p50")
+    if not args.skip_latency:
+        print(f"  latency: {args.samples} poses at {args.rate:g} Hz ...", file=sys.stderr, flush=True)
+        print_latency(latency(args.samples, args.rate))
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:

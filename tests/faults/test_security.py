@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import signal
 import subprocess
 import sys
 import threading
@@ -23,7 +22,7 @@ import zenoh
 
 from schemas import keys
 from services.launch.launcher import free_port
-from tests.integration.harness import ROOT, wait_for, wait_listening
+from tests.integration.harness import ROOT, interrupt, wait_for, wait_listening
 
 ZENOH = ROOT / "deploy" / "zenoh"
 MAGELLAN = Path(sys.executable).with_name("magellan")
@@ -77,12 +76,7 @@ def secure(tmp_path: Path) -> Iterator[Secure]:
         assert router.poll() is None, log.read_text()
         yield secure
     finally:
-        router.send_signal(signal.SIGINT)
-        try:
-            router.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            router.kill()
-            router.wait(timeout=5)
+        interrupt(router)
 
 
 class Counter:
@@ -212,11 +206,6 @@ def test_the_bridge_has_its_logins_rights_a_viewers_estop_is_refused_an_operator
         for client in clients:
             client.close()
         for process in bridges.values():
-            process.send_signal(signal.SIGINT)
-            try:
-                process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait(timeout=5)
+            interrupt(process)
         queryable.undeclare()
         robot.close()

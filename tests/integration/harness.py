@@ -183,3 +183,13 @@ def wait_listening(port: int, *, timeout_s: float = 30.0, what: str = "the route
         return True
 
     wait_for(listening, timeout_s=timeout_s, what=what)
+
+
+def interrupt(process: subprocess.Popen[bytes] | subprocess.Popen[str], *, grace_s: float = 10.0) -> int:
+    """SIGINT, as Ctrl-C; SIGKILL after ``grace_s``. Its exit code."""
+    process.send_signal(signal.SIGINT)
+    try:
+        return process.wait(timeout=grace_s)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        return process.wait(timeout=5)

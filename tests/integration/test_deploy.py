@@ -18,7 +18,7 @@ import yaml
 from services.launch.deploy import compose_text, systemd_units
 from services.launch.launcher import free_port
 from services.launch.profile import PROFILES, load_profile
-from tests.integration.harness import ROOT, Hub, wait_for, wait_listening
+from tests.integration.harness import ROOT, Hub, interrupt, wait_for, wait_listening
 
 MAGELLAN = Path(sys.executable).with_name("magellan")
 EXPOSURE_LIMIT = 2.0
@@ -204,12 +204,7 @@ def test_services_and_a_laptop_meet_through_the_robots_router(tmp_path: Path) ->
     finally:
         for process in (probe, router):
             if process is not None:
-                process.send_signal(signal.SIGINT)
-                try:
-                    process.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    process.kill()
-                    process.wait(timeout=5)
+                interrupt(process)
 
 
 # --------------------------------------------------------------------------- compose

@@ -27,7 +27,7 @@ from schemas.messages import (
     TrackingReference,
 )
 from schemas.robot import RobotDescription
-from services.bridge.views import CONE_HEIGHT_M, View, Views, foxglove_schema
+from services.bridge.views import CONE_HEIGHT_M, View, Views, foxglove_schema, is_view
 
 ROVER = RobotDescription()
 
@@ -158,3 +158,13 @@ def test_the_virtual_robot_is_an_arrow_in_map_orange_while_it_avoids_and_deleted
     assert entity["arrows"][0]["color"]["r"] == 1.0
     stopped = derive(views, keys.REFERENCE, TrackingReference(header=header(), following=False))
     assert stopped[f"{keys.REFERENCE.key()}/foxglove"]["deletions"][0]["id"] == "virtual_robot"
+
+
+def test_a_view_is_told_from_a_key_s_own_channel() -> None:
+    for topic in (
+        f"{keys.POSE.key()}/foxglove",
+        f"{keys.POSE.key()}/foxglove/tf",
+        f"{keys.CAMERA.key()}/foxglove/track",
+    ):
+        assert is_view(topic)
+    assert not is_view(keys.CAMERA.key()) and not is_view(keys.POSE.key())
