@@ -34,7 +34,7 @@ services:
     depends_on: [router, localization, planner, motion, vision]
   bridge:
     image: magellan:latest
-    command: ["python", "-m", "services.bridge", "--mode", "client", "--connect", "tcp/router:7447", "--clock", "sim", "--port", "8765", "--host", "0.0.0.0"]
+    command: ["python", "-m", "services.bridge", "--mode", "client", "--connect", "tcp/router:7447", "--port", "8765", "--host", "0.0.0.0"]
     restart: "on-failure"
     depends_on: [router]
     ports: ["127.0.0.1:8765:8765"]

@@ -5,10 +5,12 @@ A Foxglove WebSocket server (foxglove-sdk) on ``[bridge] host:port``
 JSON with its model's JSON Schema; beside them the views Foxglove's panels
 draw (camera, map fix, poses and transforms, route, sonar, cone, cost map:
 ``services/bridge/views.py``). Each key is thinned to ``max_rate_hz`` (the
-camera to ``camera_rate_hz``, ``rates_hz`` per key) in Zenoh's callback,
-before any work; samples then wait in a bounded queue for one worker thread
-(full: dropped and counted), so a slow WebSocket client never blocks a Zenoh
-thread. A channel nobody subscribes to costs no encoding. The last route,
+camera to ``camera_rate_hz``, ``rates_hz`` per key) by Zenoh itself, the
+session's ingress downsampling (``BridgeSettings``), so that what is not
+streamed never reaches Python; a check per concrete key in the callback
+keeps the limit where one expression covers several publishers. Samples then
+wait in a bounded queue for one worker thread (full: dropped and counted), so
+a slow WebSocket client never blocks a Zenoh thread. A channel nobody subscribes to costs no encoding. The last route,
 cost map and FSM state go out again every ``resend_s`` and whenever a
 client subscribes, so a laptop that joins late sees them.
 
@@ -39,7 +41,7 @@ from schemas import keys
 from schemas.catalog import ActionSpec, action
 from schemas.keys import KeySpec
 from services.bridge import INTERFACE
-from services.bridge.settings import BridgeSettings, BridgeTable
+from services.bridge.settings import LATCHED, BridgeSettings, BridgeTable
 from services.bridge.views import View, Views, model_schema
 from services.common.errors import ActionFailed, ActionUnavailable, StartupError
 from services.common.kinematics import NS_PER_S
@@ -48,8 +50,6 @@ from services.common.service import Flag, service_main
 
 NAME = "bridge"
 log = logging.getLogger(__name__)
-LATCHED = (keys.ROUTE, keys.COSTMAP, keys.FSM_STATE, keys.FSM_TRANSITION)
-"""Keys whose last message (and views) a late client is sent again."""
 
 
 @dataclass(frozen=True)
@@ -102,12 +102,8 @@ class Bridge:
 
     def interval_ns(self, spec: KeySpec) -> int:
         """The least time between two samples of one key that are both streamed, ns (0: every one)."""
-        if spec in LATCHED or spec.rate_hz is None:
-            return 0
-        rate = self.table.rates_hz.get(spec.template.removeprefix(f"{keys.ROOT}/{{robot}}/"))
-        if rate is None:
-            rate = self.table.camera_rate_hz if spec is keys.CAMERA else self.table.max_rate_hz
-        return int(NS_PER_S / rate)
+        rate = self.table.rate_hz(spec)
+        return 0 if rate is None else int(NS_PER_S / rate)
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)

@@ -2,9 +2,16 @@
 
 from __future__ import annotations
 
-from pydantic import Field
+from typing import Self
 
+from pydantic import Field, model_validator
+
+from schemas import keys
+from services.common.interface import EVERY_TOPIC
 from services.common.settings import CommonSettings, Section
+
+LATCHED = (keys.ROUTE, keys.COSTMAP, keys.FSM_STATE, keys.FSM_TRANSITION)
+"""Keys whose last message (and views) a late client is sent again; never thinned."""
 
 
 class BridgeTable(Section):
@@ -40,8 +47,26 @@ class BridgeTable(Section):
         description="The last route, cost map and FSM state are sent again this often (a client that joins late).",
     )
 
+    def rate_hz(self, spec: keys.KeySpec) -> float | None:
+        """How often ``spec`` is streamed at most, Hz (None: every message: a key sent on change, or latched)."""
+        if spec in LATCHED or spec.rate_hz is None:
+            return None
+        rate = self.rates_hz.get(spec.template.removeprefix(f"{keys.ROOT}/{{robot}}/"))
+        if rate is None:
+            rate = self.camera_rate_hz if spec is keys.CAMERA else self.max_rate_hz
+        return rate
+
 
 class BridgeSettings(CommonSettings):
     """Settings of ``magellan run bridge``."""
 
     bridge: BridgeTable = Field(default_factory=BridgeTable)
+
+    @model_validator(mode="after")
+    def _thin_in_zenoh(self) -> Self:
+        """The streaming rates become the session's ingress downsampling, so that what would be thinned anyway
+        never reaches Python (a key of several publishers, ``{service}``, shares one limit)."""
+        limits = {spec.pattern(robot=self.robot): rate for spec in EVERY_TOPIC
+                  if (rate := self.bridge.rate_hz(spec)) is not None}  # fmt: skip
+        self.zenoh.downsampling_hz = {**limits, **self.zenoh.downsampling_hz}
+        return self

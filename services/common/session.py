@@ -29,6 +29,10 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
     for name, (path, value) in fields.items():
         if name in chosen:
             config.insert_json5(path, json.dumps(value))
+    if settings.downsampling_hz:
+        rules = [{"key_expr": key, "freq": rate} for key, rate in sorted(settings.downsampling_hz.items())]
+        config.insert_json5("downsampling", json.dumps([{"id": "ingress-limits", "flows": ["ingress"],
+                                                         "messages": ["put"], "rules": rules}]))  # fmt: skip
     if settings.mode is ZenohMode.PEER and "mode" in chosen:
         # Peers that meet at one locator learn of each other by gossip and mesh directly.
         config.insert_json5("scouting/gossip/enabled", "true")

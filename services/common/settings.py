@@ -69,6 +69,20 @@ class ZenohSettings(Section):
     )
     multicast_scouting: bool = Field(default=False, description="Multicast discovery; unreliable in containers.")
     config_file: Path | None = Field(default=None, description="A zenoh json5 config; the fields above override it.")
+    downsampling_hz: dict[str, float] = Field(
+        default_factory=dict,
+        max_length=256,
+        description="Ingress rate limits per key expression, Hz: Zenoh's downsampling interceptor drops the samples "
+        "over the rate before they reach the service (one limit per expression, however many keys it matches).",
+    )
+
+    @field_validator("downsampling_hz")
+    @classmethod
+    def _rates(cls, value: dict[str, float]) -> dict[str, float]:
+        for expression, rate in value.items():
+            if not rate > 0.0 or not expression:
+                raise ValueError(f"downsampling {expression!r}: {rate} is not a rate above 0 Hz")
+        return value
 
     @field_validator("connect", "listen")
     @classmethod

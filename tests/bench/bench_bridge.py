@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
-from websockets.exceptions import InvalidHandshake
+from websockets.exceptions import ConnectionClosed, InvalidHandshake
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
@@ -137,11 +137,14 @@ def simulated_run(course: Path, bridge: bool, run_dir: Path) -> dict[str, Any]:
                 client.pump(0.5)
                 new = set(client.topics()) - subscribed
                 if new:
-                    client.subscribe(*new)
+                    try:
+                        client.subscribe(*new)
+                    except ConnectionClosed:  # the run ended and its bridge with it
+                        break
                     subscribed |= new
                 got["messages"] += len(client.messages)
+                got["channels"] = len(subscribed)
                 client.messages.clear()
-            got["channels"] = len(subscribed)
             client.close()
 
     watcher = threading.Thread(target=watch, daemon=True)

@@ -10,13 +10,17 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import jsonschema
 import pytest
+import zenoh
 
 from schemas import keys
+from services.bridge.settings import BridgeSettings
+from services.common.session import open_session
+from services.common.settings import ZenohSettings
 from services.launch.launcher import free_port
 from tests.integration.foxglove_client import FoxgloveClient
 
@@ -116,3 +120,37 @@ def test_a_foxglove_client_sees_the_robot_and_presses_start(stack: tuple[str, Pa
     finally:
         client.close()
     assert "Traceback" not in log.read_text()
+
+
+@pytest.mark.timeout(60)
+def test_the_bridge_s_rates_thin_in_zenoh_before_python_sees_a_sample() -> None:
+    """The bridge's settings become its session's ingress downsampling; a 200 Hz pose arrives at 10 Hz."""
+    settings = BridgeSettings(zenoh=ZenohSettings(listen=["tcp/127.0.0.1:0"], connect=[]))
+    assert settings.zenoh.downsampling_hz[keys.POSE.key()] == settings.bridge.max_rate_hz
+    assert keys.ROUTE.key() not in settings.zenoh.downsampling_hz  # a route is never thinned
+    port = free_port()
+    publisher = open_session(ZenohSettings(listen=[f"tcp/127.0.0.1:{port}"], connect=[]))
+    thinned = open_session(settings.zenoh.model_copy(update={"connect": [f"tcp/127.0.0.1:{port}"]}))
+    counts = {"pose": 0, "route": 0}
+
+    def count(name: str) -> Callable[[zenoh.Sample], None]:
+        return lambda _sample: counts.__setitem__(name, counts[name] + 1)
+
+    subscribers = [thinned.declare_subscriber(keys.POSE.key(), count("pose")),
+                   thinned.declare_subscriber(keys.ROUTE.key(), count("route"))]  # fmt: skip
+    try:
+        time.sleep(1.0)
+        started = time.monotonic()
+        while time.monotonic() - started < 2.0:
+            publisher.put(keys.POSE.key(), b"{}")
+            publisher.put(keys.ROUTE.key(), b"{}")
+            time.sleep(0.005)
+        time.sleep(0.5)
+        sent = int(2.0 / 0.005)
+        print(f"sent about {sent} of each; received pose {counts['pose']}, route {counts['route']}")
+        assert 10 <= counts["pose"] <= 30 and counts["route"] >= 0.6 * sent
+    finally:
+        for subscriber in subscribers:
+            subscriber.undeclare()
+        thinned.close()
+        publisher.close()
