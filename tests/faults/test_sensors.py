@@ -91,9 +91,7 @@ def read(recording: str, *topics: str) -> list[tuple[str, dict[str, Any]]]:
 @pytest.mark.timeout(420)
 @pytest.mark.parametrize("scenario", list(SCENARIOS) if FULL else list(REDUCED))
 def test_the_robot_copes_with_a_lying_sensor(scenario: str, tmp_path: Path) -> None:
-    # the frozen camera is judged on its first 46 simulated seconds: 60 s of wall time is plenty at 6x
-    timeout = 60.0 if scenario == "camera_frozen" else 300.0
-    result = simulate(course_with(tmp_path, scenario, SCENARIOS[scenario]), tmp_path / "run", timeout)
+    result = simulate(course_with(tmp_path, scenario, SCENARIOS[scenario]), tmp_path / "run", 300.0)
     summary = {k: result[k] for k in ("destination_touched", "final_state", "elapsed_s", "collisions", "reason")}
     truth = read(result["recording"], keys.GROUND_TRUTH.key())
     if scenario == "camera_frozen":
@@ -111,9 +109,9 @@ def test_the_robot_copes_with_a_lying_sensor(scenario: str, tmp_path: Path) -> N
         # still facing the cone when the camera is back (motion turned toward the mapped cone, never away)
         back = [t for _k, t in truth if 45e9 <= t["header"]["stamp_ns"] <= 46e9]
         assert back and facing_bonus(back[-1]), back[-1:]
-        assert result["collisions"] == 0, summary
-        return
-    print(scenario, summary)
+        # and, the camera back, the mission goes on to the end (below)
+    else:
+        print(scenario, summary)
     assert result["destination_touched"] and result["final_state"] == "finish", summary
     assert result["collisions"] == 0, summary
     if scenario.startswith("sonar"):
