@@ -211,6 +211,8 @@ def _print_run(result: RunResult) -> None:
         f"{result.messages_recorded} messages recorded ({result.messages_dropped} dropped, "
         f"{sum(result.messages_missing.values())} sent but not seen) to {result.recording}"
     )
+    if result.recording_error:
+        errors.print(f"[yellow]the recording is incomplete: {result.recording_error}[/yellow]")
 
 
 @app.command()
@@ -283,9 +285,26 @@ def record(
     robot: Annotated[str, typer.Option(help="robot name")] = "bruce",
     duration: Annotated[float, typer.Option(help="seconds to record (0: until Ctrl-C)")] = 0.0,
     clock: Annotated[str, typer.Option(help="log time: wall, or sim (sim/clock, for a simulated stack)")] = "wall",
+    recover: Annotated[
+        Path | None,
+        typer.Option(help="instead: copy what a killed recorder left in this file into a finished one (-o)"),
+    ] = None,
 ) -> None:
     """Record every message of a running stack to MCAP (JSON with schemas; Foxglove opens it)."""
     from services.launch.recorder import Recorder  # noqa: PLC0415
+    from services.launch.recorder import recover as recover_file  # noqa: PLC0415
+
+    if recover is not None:
+        if not recover.is_file():
+            errors.print(f"[red]{recover}: no such file[/red]")
+            raise typer.Exit(2)
+        target = output if output != Path("recording.mcap") else recover.with_suffix(".recovered.mcap")
+        report = recover_file(recover, target)
+        span = "" if report.first_log_ns is None or report.last_log_ns is None else (
+            f", {(report.last_log_ns - report.first_log_ns) / 1e9:.1f} s of log time")  # fmt: skip
+        console.print(f"recovered {report.messages} messages on {report.channels} channels{span} to {target} "
+                      f"(reading stopped at: {report.stopped_by})")  # fmt: skip
+        raise typer.Exit(0 if report.messages else 1)
 
     try:
         session = open_session(ZenohSettings(mode=ZenohMode.CLIENT, connect=[connect], listen=[]))
@@ -299,15 +318,22 @@ def record(
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     started = time.monotonic()
+    warned = False
     with console.status(f"recording magellan/{robot}/** from {connect} to {output} ...") as status:
         while not stop.wait(0.5):
             status.update(f"recording to {output}: {sum(recorder.counts.values())} messages")
             if duration and time.monotonic() - started >= duration:
                 break
+            if recorder.error and not warned:
+                warned = True
+                errors.print(f"[red]{recorder.error}: not recording; Ctrl-C ends[/red]")
     recorder.close()
     session.close()
     console.print(f"wrote {output}: {sum(recorder.counts.values())} messages on {len(recorder.counts)} keys, "
                   f"{recorder.dropped} dropped")  # fmt: skip
+    if recorder.error:
+        errors.print(f"[red]{recorder.error} (magellan record --recover {output} finishes what was written)[/red]")
+        raise typer.Exit(1)
 
 
 @app.command()

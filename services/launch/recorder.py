@@ -10,6 +10,9 @@ layout made live works on a recording and back.
 Log time is the simulated clock in a simulated run (``clock="sim"``: the last
 ``sim/clock`` heard, 0 before the first; a 6 minute simulated run plays back
 as 6 minutes, whatever speed it ran at), the wall clock otherwise (the robot).
+The open chunk is closed, written and fsync'd every 2 s (chunks are at most 256 kB): a killed recorder or a
+power cut loses the last 2 s at most, and ``recover`` (``magellan record --recover``) finishes the file it left. A write that
+fails (a full disk) stops the recording, says why in ``error``, and the run goes on.
 Samples are queued from Zenoh's threads and written by one writer thread;
 ``counts`` says what was seen per key, ``dropped`` what could not be written,
 and ``missing()`` compares what was seen with what each publisher says it
@@ -18,16 +21,27 @@ sent in its health counters (``out.<key>``).
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
+import os
 import queue
+import struct
 import threading
 import time
 from collections import Counter
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 import zenoh
+import zstandard
+from mcap.exceptions import EndOfFile, McapError
+from mcap.records import Channel as ChannelRecord
+from mcap.records import Message as MessageRecord
+from mcap.records import Schema as SchemaRecord
+from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
 from schemas import keys
@@ -35,6 +49,11 @@ from schemas.keys import ROOT as KEY_ROOT
 from schemas.messages import Clock
 from schemas.robot import RobotDescription
 from services.bridge.views import View, Views
+
+log = logging.getLogger(__name__)
+CHUNK_BYTES = 256 * 1024
+"""An MCAP chunk: the most a killed recorder loses (a second or so of the simulated run's traffic)."""
+FSYNC_PERIOD_S = 2.0
 
 
 class Recorder:
@@ -48,15 +67,22 @@ class Recorder:
         robot: str = "bruce",
         rover: RobotDescription | None = None,
         clock: Literal["sim", "wall"] = "wall",
+        chunk_bytes: int = CHUNK_BYTES,
+        fsync_period_s: float = FSYNC_PERIOD_S,
     ) -> None:
         """``rover``: the robot description the views draw with (default: the simulated rover's); ``clock``:
-        the log time, the wall clock or the simulated one (``sim/clock``; 0 until it is first heard)."""
+        the log time, the wall clock or the simulated one (``sim/clock``; 0 until it is first heard);
+        ``chunk_bytes`` and ``fsync_period_s``: at most what a power cut loses (``recover`` reads the rest)."""
         self.path = path
         self.views = Views(rover or RobotDescription())
         self.sim_ns: int | None = 0 if clock == "sim" else None
         """The simulated time last heard on ``sim/clock`` (the log time), None on the wall clock."""
+        # every fsync_period_s the open chunk is closed, written and fsync'd: a kill or a power cut loses what
+        # came since, at most (a chunk that fills first is written at once)
         self.stream = path.open("wb")
-        self.writer = Writer(self.stream)
+        self.fsync_period_s = fsync_period_s
+        self.synced_at = time.monotonic()
+        self.writer = Writer(self.stream, chunk_size=chunk_bytes)
         self.writer.start(profile="", library="magellan")
         self.schemas: dict[str, int] = {}
         self.channels: dict[str, int] = {}
@@ -65,6 +91,8 @@ class Recorder:
         self.health: dict[str, tuple[dict[str, int], Counter[str]]] = {}
         """Per service: its last Health counters, and what had been recorded when it arrived."""
         self.dropped = 0
+        self.error: str | None = None
+        """Why the recorder stopped writing (the disk full, the file gone), None while it writes."""
         self.inbox: queue.Queue[tuple[str, bytes, bytes | None, int] | None] = queue.Queue(maxsize=200_000)
         self.thread = threading.Thread(target=self._write, name="mcap-writer", daemon=True)
         self.thread.start()
@@ -101,10 +129,22 @@ class Recorder:
             spec = self.specs[key]
             self.counts[spec.template if spec else key] += 1
             sequence += 1
+            if self.error is not None:
+                self.dropped += 1
+                continue
             try:
                 self._record(key, spec, payload, attachment, received_ns, sequence)
+                if time.monotonic() - self.synced_at >= self.fsync_period_s:
+                    self.writer.flush()  # type: ignore[no-untyped-call]
+                    os.fsync(self.stream.fileno())
+                    self.synced_at = time.monotonic()
             except (ValueError, KeyError, TypeError):
                 self.dropped += 1
+            except OSError as error:  # the disk is full, or the file went away: say so, stop writing, carry on
+                self.error = f"stopped writing {self.path}: {error.strerror or error}"
+                self.dropped += 1
+                log.error("%s; the run goes on unrecorded (what was written reads back to the last whole chunk)",
+                          self.error)  # fmt: skip
 
     def _record(
         self, key: str, spec: keys.KeySpec | None, payload: bytes, attachment: bytes | None, received_ns: int, seq: int
@@ -150,5 +190,54 @@ class Recorder:
         self.subscriber.undeclare()
         self.inbox.put(None)
         self.thread.join(timeout=60)
-        self.writer.finish()  # type: ignore[no-untyped-call]
-        self.stream.close()
+        if self.error is None:
+            try:
+                self.writer.finish()  # type: ignore[no-untyped-call]
+            except OSError as error:  # the summary did not fit: the chunks before it still read back
+                self.error = f"could not finish {self.path}: {error.strerror or error}"
+                log.error("%s", self.error)
+        with contextlib.suppress(OSError):
+            self.stream.close()
+
+
+@dataclass(frozen=True)
+class Recovered:
+    """What ``recover`` read back from a damaged recording."""
+
+    messages: int
+    channels: int
+    first_log_ns: int | None
+    last_log_ns: int | None
+    stopped_by: str
+    """Why reading stopped: "end of file" for an intact file, else the error at the cut."""
+
+
+def recover(damaged: Path, output: Path) -> Recovered:
+    """Copy every complete record of ``damaged`` (a recording whose writer died: no summary, a chunk cut short)
+    into a new, finished MCAP file ``output``, in order; what was read. The cut chunk itself is lost."""
+    schemas: dict[int, int] = {}
+    channels: dict[int, int] = {}
+    count, first, last, stopped = 0, None, None, "end of file"
+    with damaged.open("rb") as source, output.open("wb") as target:
+        writer = Writer(target)
+        writer.start(profile="", library="magellan recover")
+        try:
+            for record in StreamReader(source, skip_magic=False).records:
+                if isinstance(record, SchemaRecord) and record.id not in schemas:
+                    schemas[record.id] = writer.register_schema(record.name, record.encoding, record.data)
+                elif isinstance(record, ChannelRecord) and record.id not in channels:
+                    channels[record.id] = writer.register_channel(record.topic, record.message_encoding,
+                                                                  schemas.get(record.schema_id, 0),
+                                                                  dict(record.metadata))  # fmt: skip
+                elif isinstance(record, MessageRecord) and record.channel_id in channels:
+                    writer.add_message(channels[record.channel_id], record.log_time, record.data,
+                                       record.publish_time, record.sequence)  # fmt: skip
+                    count += 1
+                    first = record.log_time if first is None else min(first, record.log_time)
+                    last = record.log_time if last is None else max(last, record.log_time)
+        except (EndOfFile, struct.error) as error:
+            stopped = f"the file ends inside a record ({type(error).__name__}{f': {error}' if str(error) else ''})"
+        except (McapError, ValueError, zstandard.ZstdError) as error:
+            stopped = f"a damaged record ({type(error).__name__}: {error})"
+        writer.finish()  # type: ignore[no-untyped-call]
+    return Recovered(count, len(channels), first, last, stopped)

@@ -67,6 +67,8 @@ class RunResult:
     cpu_s: dict[str, float] = field(default_factory=dict)
     messages_missing: dict[str, int] = field(default_factory=dict)
     """Per key: sent by its publisher (its last health report) but not recorded by then."""
+    recording_error: str | None = None
+    """Why the recorder stopped writing (a full disk), if it did; the run went on."""
 
     def as_json(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -201,6 +203,7 @@ def run(  # noqa: PLR0915  # the run from start to report, in the order it happe
         reason=reason,
         cpu_s=cpu,
         messages_missing=recorder.missing(),
+        recording_error=recorder.error,
     )
 
 

@@ -1,0 +1,140 @@
+"""A power cut and a full disk under the recorder.
+
+Killed with SIGKILL mid-recording, `magellan record` leaves a file that an independent MCAP reader (the mcap
+library's stream reader) reads up to the chunk the kill cut short, and `magellan record --recover` turns it into
+a finished file (summary and all) holding every message up to there, in order, without a hole. With its disk
+full (a file-size limit, RLIMIT_FSIZE, fails its writes as a full disk would), it says so, stops writing and goes
+on running, and what it wrote reads back the same way."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+from mcap.reader import make_reader
+from mcap.records import Message
+from mcap.stream_reader import StreamReader
+
+from schemas import keys
+from tests.integration.harness import Hub
+
+MAGELLAN = Path(sys.executable).with_name("magellan")
+POSES = 3000
+"""About 1.3 MB of poses: five 256 kB chunks, the last one cut by the kill."""
+
+
+def pose(seq: int) -> bytes:
+    return json.dumps({"header": {"stamp_ns": 1_000_000 * seq, "frame_id": "enu", "seq": seq},
+                       "position_m": {"x": seq * 0.01, "y": 0.0, "z": 0.0}, "orientation": {"w": 1.0},
+                       "velocity_mps": {}, "pose_covariance": [0.0] * 36}).encode()  # fmt: skip
+
+
+def stream_count(path: Path) -> tuple[int, str]:
+    """Messages the mcap library's stream reader gets from ``path`` before it stops, and why it stopped."""
+    count = 0
+    with path.open("rb") as stream:
+        try:
+            for record in StreamReader(stream).records:
+                count += isinstance(record, Message)
+        except Exception as error:  # noqa: BLE001  # whatever the reader raises at the cut is the answer
+            return count, type(error).__name__
+    return count, "end of file"
+
+
+FULL_DISK = (
+    "import os, resource, signal, sys; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
+    "limit = int(sys.argv[1]); resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit)); "
+    "os.execv(sys.argv[2], sys.argv[2:])"
+)
+"""Run a command whose writes past a size fail with EFBIG (SIGXFSZ ignored survives the exec), as on a full disk."""
+
+
+def record(hub: Hub, path: Path, log: Path, limit_bytes: int | None = None) -> subprocess.Popen[bytes]:
+    """``magellan record`` into ``path``; with ``limit_bytes``, its writes past that size fail."""
+    command = [str(MAGELLAN), "record", "-o", str(path), "--connect", hub.endpoint]
+    if limit_bytes:
+        command = [sys.executable, "-c", FULL_DISK, str(limit_bytes), *command]
+    with log.open("wb") as out:
+        return subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT)
+
+
+def publish_poses(hub: Hub, count: int) -> None:
+    publisher = hub.session.declare_publisher(keys.POSE.key(), congestion_control=zenoh.CongestionControl.BLOCK)
+    for seq in range(count):
+        publisher.put(pose(seq))
+        if seq % 100 == 0:
+            time.sleep(0.02)
+    publisher.undeclare()
+
+
+def stop(recorder: subprocess.Popen[bytes], sig: signal.Signals) -> int:
+    recorder.send_signal(sig)
+    try:
+        return recorder.wait(timeout=20)
+    finally:
+        if recorder.poll() is None:
+            recorder.kill()
+            recorder.wait(timeout=5)
+
+
+def recovered_poses(cut: Path, fixed: Path) -> tuple[list[int], str]:
+    """``magellan record --recover``, then the poses' sequence numbers in the finished file, and what it said."""
+    done = subprocess.run([str(MAGELLAN), "record", "--recover", str(cut), "-o", str(fixed)], capture_output=True,
+                          text=True, timeout=60)  # fmt: skip
+    assert done.returncode == 0, done.stdout + done.stderr
+    with fixed.open("rb") as stream:
+        reader = make_reader(stream)
+        assert reader.get_summary() is not None, "the recovered file is finished (summary, footer)"
+        messages = reader.iter_messages(topics=[keys.POSE.key()])
+        seqs = [json.loads(message.data)["header"]["seq"] for _s, _c, message in messages]
+    return seqs, done.stdout.strip()
+
+
+def a_prefix(seqs: list[int]) -> bool:
+    """From the start of the recording (it subscribed before the first pose), in order, without a hole."""
+    return bool(seqs) and seqs[0] < 50 and seqs == list(range(seqs[0], seqs[0] + len(seqs)))
+
+
+@pytest.mark.timeout(120)
+def test_a_killed_recorder_leaves_what_it_wrote_readable_and_recover_finishes_it(hub: Hub, tmp_path: Path) -> None:
+    cut = tmp_path / "cut.mcap"
+    recorder = record(hub, cut, tmp_path / "record.log")
+    time.sleep(3.0)  # connected and subscribed
+    publish_poses(hub, POSES)
+    time.sleep(1.5)  # written, but for the open chunk
+    assert stop(recorder, signal.SIGKILL) == -signal.SIGKILL
+    read, stopped = stream_count(cut)
+    seqs, said = recovered_poses(cut, tmp_path / "fixed.mcap")
+    print(f"{POSES} poses published; the killed recorder's file: {cut.stat().st_size} bytes, the stream reader "
+          f"read {read} messages ({stopped}); recovered {len(seqs)} poses: {said}")  # fmt: skip
+    assert stopped != "end of file", "a killed recorder leaves no footer"
+    assert read >= len(seqs) >= 0.6 * POSES, "at most the cut chunk is lost"
+    assert a_prefix(seqs)
+
+
+@pytest.mark.timeout(120)
+def test_a_full_disk_stops_the_recording_with_a_sentence_and_what_was_written_reads_back(
+    hub: Hub, tmp_path: Path
+) -> None:
+    cut, log, limit = tmp_path / "full.mcap", tmp_path / "record.log", 400_000
+    recorder = record(hub, cut, log, limit_bytes=limit)
+    time.sleep(3.0)
+    publish_poses(hub, 2 * POSES)
+    time.sleep(1.5)
+    alive = recorder.poll() is None
+    code = stop(recorder, signal.SIGINT)
+    said = log.read_text()
+    assert alive, "the recorder goes on running with its disk full: " + said
+    assert code == 1 and "stopped writing" in said and "--recover" in said, said
+    assert cut.stat().st_size <= limit
+    read, stopped = stream_count(cut)
+    seqs, summary = recovered_poses(cut, tmp_path / "fixed.mcap")
+    print(f"disk full at {limit} bytes: file {cut.stat().st_size} bytes, the stream reader read {read} messages "
+          f"({stopped}); recovered {len(seqs)} of {2 * POSES} poses ({summary})")  # fmt: skip
+    assert a_prefix(seqs)
