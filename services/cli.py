@@ -289,6 +289,7 @@ def record(
         Path | None,
         typer.Option(help="instead: copy what a killed recorder left in this file into a finished one (-o)"),
     ] = None,
+    split_mb: Annotated[float, typer.Option(help="go on in OUTPUT-STEM.001.mcap, .002, ... past this size")] = 1024.0,
 ) -> None:
     """Record every message of a running stack to MCAP (JSON with schemas; Foxglove opens it)."""
     from services.launch.recorder import Recorder  # noqa: PLC0415
@@ -314,7 +315,8 @@ def record(
     if clock not in ("wall", "sim"):
         errors.print(f"[red]--clock is wall or sim, not {clock!r}[/red]")
         raise typer.Exit(2)
-    recorder = Recorder(session, output, robot=robot, clock="sim" if clock == "sim" else "wall")
+    recorder = Recorder(session, output, robot=robot, clock="sim" if clock == "sim" else "wall",
+                        split_bytes=max(1, int(split_mb * 1e6)))  # fmt: skip
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     started = time.monotonic()
@@ -329,7 +331,8 @@ def record(
                 errors.print(f"[red]{recorder.error}: not recording; Ctrl-C ends[/red]")
     recorder.close()
     session.close()
-    console.print(f"wrote {output}: {sum(recorder.counts.values())} messages on {len(recorder.counts)} keys, "
+    files = ", ".join(str(f) for f in recorder.files)
+    console.print(f"wrote {files}: {sum(recorder.counts.values())} messages on {len(recorder.counts)} keys, "
                   f"{recorder.dropped} dropped")  # fmt: skip
     if recorder.error:
         errors.print(f"[red]{recorder.error} (magellan record --recover {output} finishes what was written)[/red]")

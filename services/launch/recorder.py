@@ -10,9 +10,12 @@ layout made live works on a recording and back.
 Log time is the simulated clock in a simulated run (``clock="sim"``: the last
 ``sim/clock`` heard, 0 before the first; a 6 minute simulated run plays back
 as 6 minutes, whatever speed it ran at), the wall clock otherwise (the robot).
-The open chunk is closed, written and fsync'd every 2 s (chunks are at most 256 kB): a killed recorder or a
-power cut loses the last 2 s at most, and ``recover`` (``magellan record --recover``) finishes the file it left. A write that
-fails (a full disk) stops the recording, says why in ``error``, and the run goes on.
+The open chunk is closed, written and fsync'd every 2 s (chunks are at most
+256 kB): a killed recorder or a power cut loses the last 2 s at most, and
+``recover`` (``magellan record --recover``) finishes the file it left. A
+write that fails (a full disk) stops the recording, says why in ``error``,
+and the run goes on. Past ``split_bytes`` (1 GiB) the file is finished and
+the recording goes on in ``STEM.001.mcap`` beside it (``files``).
 Samples are queued from Zenoh's threads and written by one writer thread;
 ``counts`` says what was seen per key, ``dropped`` what could not be written,
 and ``missing()`` compares what was seen with what each publisher says it
@@ -33,7 +36,7 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, BinaryIO, Literal
 
 import zenoh
 import zstandard
@@ -54,6 +57,8 @@ log = logging.getLogger(__name__)
 CHUNK_BYTES = 256 * 1024
 """An MCAP chunk: the most a killed recorder loses (a second or so of the simulated run's traffic)."""
 FSYNC_PERIOD_S = 2.0
+SPLIT_BYTES = 1 << 30
+"""A recording goes on in a new file past 1 GiB (a long day never makes one file without bound)."""
 
 
 class Recorder:
@@ -69,23 +74,26 @@ class Recorder:
         clock: Literal["sim", "wall"] = "wall",
         chunk_bytes: int = CHUNK_BYTES,
         fsync_period_s: float = FSYNC_PERIOD_S,
+        split_bytes: int = SPLIT_BYTES,
     ) -> None:
         """``rover``: the robot description the views draw with (default: the simulated rover's); ``clock``:
         the log time, the wall clock or the simulated one (``sim/clock``; 0 until it is first heard);
-        ``chunk_bytes`` and ``fsync_period_s``: at most what a power cut loses (``recover`` reads the rest)."""
+        ``chunk_bytes`` and ``fsync_period_s``: at most what a power cut loses (``recover`` reads the rest);
+        ``split_bytes``: a file this large is finished and the next one begun (``files``)."""
         self.path = path
+        self.files = [path]
+        """Every file written, in order: ``path``, then ``STEM.001.mcap`` beside it, and on."""
+        self.chunk_bytes, self.split_bytes = chunk_bytes, split_bytes
         self.views = Views(rover or RobotDescription())
         self.sim_ns: int | None = 0 if clock == "sim" else None
         """The simulated time last heard on ``sim/clock`` (the log time), None on the wall clock."""
         # every fsync_period_s the open chunk is closed, written and fsync'd: a kill or a power cut loses what
         # came since, at most (a chunk that fills first is written at once)
-        self.stream = path.open("wb")
         self.fsync_period_s = fsync_period_s
         self.synced_at = time.monotonic()
-        self.writer = Writer(self.stream, chunk_size=chunk_bytes)
-        self.writer.start(profile="", library="magellan")
         self.schemas: dict[str, int] = {}
         self.channels: dict[str, int] = {}
+        self.stream, self.writer = self._open(path)
         self.counts: Counter[str] = Counter()
         self.specs: dict[str, keys.KeySpec | None] = {}
         self.health: dict[str, tuple[dict[str, int], Counter[str]]] = {}
@@ -104,6 +112,23 @@ class Recorder:
             self.inbox.put_nowait((str(sample.key_expr), sample.payload.to_bytes(), attachment, time.time_ns()))
         except queue.Full:
             self.dropped += 1
+
+    def _open(self, path: Path) -> tuple[BinaryIO, Writer]:
+        stream = path.open("wb")
+        writer = Writer(stream, chunk_size=self.chunk_bytes)
+        writer.start(profile="", library="magellan")
+        self.schemas.clear()  # schema and channel ids are a file's own
+        self.channels.clear()
+        return stream, writer
+
+    def _split(self) -> None:
+        """Finish this file and go on in the next one."""
+        self.writer.finish()  # type: ignore[no-untyped-call]
+        self.stream.close()
+        path = self.path.with_name(f"{self.path.stem}.{len(self.files):03d}{self.path.suffix}")
+        self.files.append(path)
+        self.stream, self.writer = self._open(path)
+        log.info("recording goes on in %s", path)
 
     def _schema(self, name: str, schema: dict[str, Any]) -> int:
         if name not in self.schemas:
@@ -138,6 +163,8 @@ class Recorder:
                     self.writer.flush()  # type: ignore[no-untyped-call]
                     os.fsync(self.stream.fileno())
                     self.synced_at = time.monotonic()
+                    if self.stream.tell() >= self.split_bytes:
+                        self._split()
             except (ValueError, KeyError, TypeError):
                 self.dropped += 1
             except OSError as error:  # the disk is full, or the file went away: say so, stop writing, carry on

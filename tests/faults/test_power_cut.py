@@ -4,7 +4,8 @@ Killed with SIGKILL mid-recording, `magellan record` leaves a file that an indep
 library's stream reader) reads up to the chunk the kill cut short, and `magellan record --recover` turns it into
 a finished file (summary and all) holding every message up to there, in order, without a hole. With its disk
 full (a file-size limit, RLIMIT_FSIZE, fails its writes as a full disk would), it says so, stops writing and goes
-on running, and what it wrote reads back the same way."""
+on running, and what it wrote reads back the same way. On a long day it splits its output into files of a
+bounded size, each finished, together holding every message in order."""
 
 from __future__ import annotations
 
@@ -22,6 +23,7 @@ from mcap.records import Message
 from mcap.stream_reader import StreamReader
 
 from schemas import keys
+from services.launch.recorder import Recorder
 from tests.integration.harness import Hub
 
 MAGELLAN = Path(sys.executable).with_name("magellan")
@@ -138,3 +140,27 @@ def test_a_full_disk_stops_the_recording_with_a_sentence_and_what_was_written_re
     print(f"disk full at {limit} bytes: file {cut.stat().st_size} bytes, the stream reader read {read} messages "
           f"({stopped}); recovered {len(seqs)} of {2 * POSES} poses ({summary})")  # fmt: skip
     assert a_prefix(seqs)
+
+
+@pytest.mark.timeout(60)
+def test_a_long_recording_goes_on_in_files_of_bounded_size_each_finished(hub: Hub, tmp_path: Path) -> None:
+    split = 64 * 1024
+    recorder = Recorder(hub.session, tmp_path / "day.mcap", robot=hub.robot, chunk_bytes=16 * 1024,
+                        fsync_period_s=0.05, split_bytes=split)  # fmt: skip
+    time.sleep(1.0)
+    publish_poses(hub, POSES)
+    time.sleep(1.0)
+    recorder.close()
+    seqs, sizes = [], []
+    for path in recorder.files:
+        sizes.append(path.stat().st_size)
+        with path.open("rb") as stream:
+            reader = make_reader(stream)
+            assert reader.get_summary() is not None, f"{path.name} is finished"
+            seqs += [
+                json.loads(m.data)["header"]["seq"] for _s, _c, m in reader.iter_messages(topics=[keys.POSE.key()])
+            ]
+    print(f"{len(recorder.files)} files of {min(sizes)}-{max(sizes)} bytes, {len(seqs)} poses")
+    assert [p.name for p in recorder.files[:3]] == ["day.mcap", "day.001.mcap", "day.002.mcap"]
+    assert max(sizes) < split + 64 * 1024, "a file ends at the first flush past the limit"
+    assert seqs == list(range(POSES)), "every pose, in order, across the files"
