@@ -107,7 +107,9 @@ class Bridge:
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
-        spec = self.specs.get(key) if key in self.specs else self.specs.setdefault(key, keys.find_spec(key))
+        if key not in self.specs:
+            self.specs[key] = keys.find_spec(key)
+        spec = self.specs[key]
         if spec is None or spec.kind is not keys.KeyKind.TOPIC or sample.kind != zenoh.SampleKind.PUT:
             return
         now = time.monotonic_ns()
