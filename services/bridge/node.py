@@ -91,7 +91,8 @@ class Bridge:
         self.latched: dict[str, View] = {}
         self.derived: dict[str, tuple[str, ...]] = {}
         """Per key: the topics of the views it has given (what a client may be watching)."""
-        self.specs: dict[str, KeySpec | None] = {}
+        self.specs: dict[str, tuple[KeySpec, int] | None] = {}
+        """Per key heard: its spec and streaming interval (worked out once, off the per-sample path)."""
         self.accepted_ns: dict[str, int] = {}
         self.inbox: queue.Queue[tuple[KeySpec, str, bytes, bytes | None] | None] = queue.Queue(table.queue_length)
         self.client = node.client(NAME)
@@ -100,20 +101,25 @@ class Bridge:
 
     # ------------------------------------------------------------------ in (Zenoh's threads)
 
-    def interval_ns(self, spec: KeySpec) -> int:
-        """The least time between two samples of one key that are both streamed, ns (0: every one)."""
+    def _learn(self, key: str) -> tuple[KeySpec, int] | None:
+        """A key's spec and the least time between two of its samples that are both streamed, ns (0: every
+        one); None for what is not a topic of the registry."""
+        spec = keys.find_spec(key)
+        if spec is None or spec.kind is not keys.KeyKind.TOPIC:
+            return None
         rate = self.table.rate_hz(spec)
-        return 0 if rate is None else int(NS_PER_S / rate)
+        return spec, 0 if rate is None else int(NS_PER_S / rate)
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         if key not in self.specs:
-            self.specs[key] = keys.find_spec(key)
-        spec = self.specs[key]
-        if spec is None or spec.kind is not keys.KeyKind.TOPIC or sample.kind != zenoh.SampleKind.PUT:
+            self.specs[key] = self._learn(key)
+        known = self.specs[key]
+        if known is None or sample.kind != zenoh.SampleKind.PUT:
             return
+        spec, interval_ns = known
         now = time.monotonic_ns()
-        if now - self.accepted_ns.get(key, -(1 << 62)) < self.interval_ns(spec):
+        if now - self.accepted_ns.get(key, -(1 << 62)) < interval_ns:
             self.node.counters.add("bridge.thinned")
             return
         self.accepted_ns[key] = now

@@ -193,3 +193,32 @@ def interrupt(process: subprocess.Popen[bytes] | subprocess.Popen[str], *, grace
     except subprocess.TimeoutExpired:
         process.kill()
         return process.wait(timeout=5)
+
+
+def clean_environment() -> dict[str, str]:
+    """This process's environment without ``MAGELLAN_*`` settings (a stack started as a new user would)."""
+    return {k: v for k, v in os.environ.items() if not k.startswith("MAGELLAN_")}
+
+
+@contextlib.contextmanager
+def magellan_up(directory: Path, *args: str, timeout_s: float = 150.0) -> Iterator[Path]:
+    """``magellan up ARGS`` in ``directory`` until every service is up; its log while the block runs, then
+    Ctrl-C to its process group (SIGKILL if it lingers)."""
+    log = directory / "up.log"
+    magellan = Path(sys.executable).with_name("magellan")
+    with log.open("w") as out:
+        stack = subprocess.Popen([str(magellan), "up", *args], cwd=directory, stdout=out, stderr=subprocess.STDOUT,
+                                 env=clean_environment(), start_new_session=True)  # fmt: skip
+    try:
+        deadline = time.monotonic() + timeout_s
+        while "services are up" not in log.read_text():
+            assert stack.poll() is None and time.monotonic() < deadline, log.read_text()[-3000:]
+            time.sleep(0.5)
+        yield log
+    finally:
+        os.killpg(stack.pid, signal.SIGINT)
+        try:
+            stack.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.killpg(stack.pid, signal.SIGKILL)
+            stack.wait(timeout=10)

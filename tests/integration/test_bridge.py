@@ -5,9 +5,6 @@ validate against them, the start button as a Foxglove service, the e-stop, a bad
 from __future__ import annotations
 
 import json
-import os
-import signal
-import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -23,6 +20,7 @@ from services.common.session import open_session
 from services.common.settings import ZenohSettings
 from services.launch.launcher import free_port
 from tests.integration.foxglove_client import FoxgloveClient
+from tests.integration.harness import magellan_up
 
 BIN = Path(sys.executable).parent
 MAGELLAN = BIN / "magellan"
@@ -56,26 +54,9 @@ def states(client: FoxgloveClient) -> list[str]:
 @pytest.fixture
 def stack(tmp_path: Path) -> Iterator[tuple[str, Path]]:
     port = free_port()
-    env = {k: v for k, v in os.environ.items() if not k.startswith("MAGELLAN_")}
-    log = tmp_path / "up.log"
-    with log.open("w") as out:
-        process = subprocess.Popen([str(MAGELLAN), "up", "sim", "--listen", "tcp/127.0.0.1:0", "--bridge-port",
-                                    str(port), "--speed", "3"], cwd=tmp_path, stdout=out, stderr=subprocess.STDOUT,
-                                   env=env, start_new_session=True)  # fmt: skip
-    try:
-        deadline = time.monotonic() + 150
-        while "services are up" not in log.read_text():
-            assert process.poll() is None and time.monotonic() < deadline, log.read_text()[-3000:]
-            time.sleep(0.5)
+    with magellan_up(tmp_path, "sim", "--listen", "tcp/127.0.0.1:0", "--bridge-port", str(port), "--speed", "3") as log:
         assert f"Foxglove: open ws://127.0.0.1:{port}" in log.read_text()
         yield f"ws://127.0.0.1:{port}", log
-    finally:
-        process.send_signal(signal.SIGINT)
-        try:
-            process.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            os.killpg(process.pid, signal.SIGKILL)
-            process.wait(timeout=10)
 
 
 @pytest.mark.timeout(300)

@@ -6,7 +6,6 @@ meeting point is refused with a sentence that says what to do.
 
 from __future__ import annotations
 
-import os
 import re
 import shlex
 import signal
@@ -18,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from schemas import keys
+from tests.integration.harness import clean_environment, magellan_up
 
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
@@ -46,16 +46,8 @@ def zenoh(argv: list[str], timeout_s: float = 20.0) -> subprocess.CompletedProce
 def test_the_readme_zenoh_lines_work_as_written_against_magellan_up(tmp_path: Path) -> None:
     lines = readme_zenoh_lines()
     assert len(lines) >= 4 and all("tcp/127.0.0.1:7447" in line for line in lines), lines
-    env = {k: v for k, v in os.environ.items() if not k.startswith("MAGELLAN_")}
-    log = tmp_path / "up.log"
-    with log.open("w") as out:
-        stack = subprocess.Popen([str(MAGELLAN), "up", "sim"], cwd=tmp_path, stdout=out, stderr=subprocess.STDOUT,
-                                 env=env, start_new_session=True)  # fmt: skip
-    try:
-        deadline = time.monotonic() + 120
-        while "services are up" not in log.read_text():
-            assert stack.poll() is None and time.monotonic() < deadline, log.read_text()[-3000:]
-            time.sleep(0.5)
+    env = clean_environment()
+    with magellan_up(tmp_path, "sim", timeout_s=120) as log:
         assert "meeting point tcp/127.0.0.1:7447" in log.read_text()
 
         taken = subprocess.run([str(MAGELLAN), "sim", "--timeout", "30"], cwd=tmp_path, capture_output=True,
@@ -94,10 +86,3 @@ def test_the_readme_zenoh_lines_work_as_written_against_magellan_up(tmp_path: Pa
             press = zenoh(pick(lines, " put "))
             time.sleep(1.0)
         assert '"ok":true' in now, now
-    finally:
-        os.killpg(stack.pid, signal.SIGINT)
-        try:
-            stack.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            os.killpg(stack.pid, signal.SIGKILL)
-            stack.wait(timeout=10)
