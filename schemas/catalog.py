@@ -319,6 +319,13 @@ class ObstaclesCleared(Result):
     cleared_marks: int = Field(ge=0)
 
 
+class NewMission(Result):
+    """The progress through the cones was forgotten: the next plan starts the order again."""
+
+    cones: int = Field(ge=0, description="Cones of the mission.")
+    cleared_marks: int = Field(ge=0, description="Cells of the local obstacle layer forgotten.")
+
+
 class ConeSkipped(Result):
     """A bonus cone was given up."""
 
@@ -435,6 +442,13 @@ ACTIONS: tuple[ActionSpec, ...] = (
     ),
     ActionSpec(
         "planner",
+        "new_mission",
+        NoParams,
+        "Start the mission again: forget the cones done and skipped, the order, the goal and the local layer.",
+        NewMission,
+    ),
+    ActionSpec(
+        "planner",
         "skip_cone",
         NoParams,
         "Give up the current bonus cone (never the destination).",
@@ -447,6 +461,13 @@ ACTIONS: tuple[ActionSpec, ...] = (
         "simulator", "resume", NoParams, "Let simulated time run again.", SimTime, (SimulatorFailure.NOT_PAUSED,)
     ),
     ActionSpec("simulator", "status", NoParams, "Simulated time and the referee's view of the run.", SimStatus),
+    ActionSpec(
+        "simulator",
+        "reset",
+        NoParams,
+        "A new run: the rover back at the start at rest, the referee cleared (simulated time goes on).",
+        SimTime,
+    ),
     ActionSpec(
         "orchestrator",
         "resume",

@@ -216,6 +216,54 @@ def _print_run(result: RunResult) -> None:
 
 
 @app.command()
+def soak(
+    course: Annotated[Path | None, typer.Option(help="course file (default: the built-in course)")] = None,
+    hours: Annotated[float | None, typer.Option(help="wall-clock length of the day, h (the last mission ends)")] = None,
+    missions: Annotated[int | None, typer.Option(help="missions (with --hours: whichever ends first)")] = None,
+    seed: Annotated[int, typer.Option(help="seed of the simulator and planner")] = 3,
+    speed: Annotated[float, typer.Option(help="pace cap in lockstep (0: as fast as the services keep up)")] = 0.0,
+    run_dir: Annotated[Path | None, typer.Option(help="where logs, recordings, soak.json and soak.png go")] = None,
+    split_mb: Annotated[float, typer.Option(help="the recording goes on in a new file past this size, MB")] = 256.0,
+) -> None:
+    """The long day: one stack, the mission again and again (start, finish, reset, start); memory, descriptors
+    and threads of every service after each mission. Exit 0 if every mission touched the destination with no
+    collision and nothing grew."""
+    import datetime  # noqa: PLC0415
+
+    from services.launch.soak import Mission, SoakResult, draw  # noqa: PLC0415
+    from services.launch.soak import soak as run_soak  # noqa: PLC0415
+    from services.simulator.settings import BUILTIN_COURSE  # noqa: PLC0415
+
+    if hours is None and missions is None:
+        errors.print("[red]say how long the day is: --hours H, --missions N, or both[/red]")
+        raise typer.Exit(2)
+    directory = run_dir or Path("runs") / f"soak-{datetime.datetime.now().strftime('%Y%m%d-%H%M%S')}"
+    names: list[str] = []
+
+    def row(mission: Mission) -> None:
+        if not names:
+            names.extend(sorted(mission.usage))
+            console.print("mission  touched  coll  elapsed s  wall s  " + "  ".join(f"{n[:11]:>11s}" for n in names))
+        cells = "  ".join(f"{mission.usage[n].rss_kb / 1024:6.1f}M {mission.usage[n].fds:2d}" if n in mission.usage
+                          else f"{'-':>11s}" for n in names)  # fmt: skip
+        console.print(f"{mission.index:7d}  {'yes' if mission.touched else 'NO':>7s}  {mission.collisions:4d}  "
+                      f"{mission.elapsed_s:9.1f}  {mission.wall_s:6.1f}  {cells}")  # fmt: skip
+
+    with console.status(f"soak on {(course or BUILTIN_COURSE).name} in {directory} ..."):
+        result: SoakResult = run_soak(course or BUILTIN_COURSE, run_dir=directory, missions=missions, hours=hours,
+                                      seed=seed, speed=speed, split_mb=split_mb, on_mission=row)  # fmt: skip
+    picture = draw(result, directory / "soak.png")
+    for name, change in result.growth().items():
+        console.print(f"{name:>12s}: memory {100 * change['rss']:+.1f} %, descriptors {change['fds']:+.0f}, "
+                      f"threads {change['threads']:+.0f} from the first mission to the last")  # fmt: skip
+    console.print(f"{len(result.missions)} missions in {result.wall_s / 3600:.2f} h; {len(result.recordings)} "
+                  f"recording file(s); {directory / 'soak.json'}, {picture}")  # fmt: skip
+    for failure in result.failures():
+        errors.print(f"[red]{failure}[/red]")
+    raise typer.Exit(1 if result.failures() else 0)
+
+
+@app.command()
 def up(
     profile: Annotated[str, typer.Argument(help="a profile name under deploy/ (sim) or a path")] = "sim",
     course: Annotated[Path | None, typer.Option(help="course, for profiles that use {course}")] = None,

@@ -19,6 +19,9 @@ from services.common.kinematics import NS_PER_S
 
 log = logging.getLogger(__name__)
 
+OVERRUN_LOG_PERIOD_S = 30.0
+"""A late timer is logged at most this often (clock time)."""
+
 
 class TimeSource(Protocol):
     """What a core or node may ask of time."""
@@ -104,6 +107,9 @@ class _Timer:
     name: str
     next_ns: int = 0
     overruns: int = 0
+    reported: int = 0
+    """Overruns already logged."""
+    reported_at_ns: int = -(2**62)
 
 
 @dataclass
@@ -112,7 +118,9 @@ class TimerSet:
 
     A callback gets the clock time of its tick. A callback that falls more
     than a period behind skips the missed ticks (counted as overruns) rather
-    than firing in a burst.
+    than firing in a burst, and says so in the log at most every
+    ``OVERRUN_LOG_PERIOD_S`` of clock time per timer (a starved CPU degrades
+    the service; the log says where).
     """
 
     clock: TimeSource
@@ -153,5 +161,9 @@ class TimerSet:
                 missed = (now - due.next_ns) // due.period_ns + 1
                 due.overruns += missed
                 due.next_ns += missed * due.period_ns
+                if now - due.reported_at_ns >= OVERRUN_LOG_PERIOD_S * NS_PER_S:
+                    log.warning("timer %s running late: %d tick(s) of %g ms skipped (%d since the last report)",
+                                due.name, due.overruns, due.period_ns / 1e6, due.overruns - due.reported)  # fmt: skip
+                    due.reported, due.reported_at_ns = due.overruns, now
         self.waiting_until_ns = 2**63 - 1
         stop.wait()

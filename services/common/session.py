@@ -6,7 +6,7 @@ import json
 
 import zenoh
 
-from services.common.settings import ZenohMode, ZenohSettings
+from services.common.settings import KEEP_ALIVE_PER_LEASE, ZenohMode, ZenohSettings
 
 
 def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
@@ -25,10 +25,13 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
         "connect": ("connect/endpoints", settings.connect),
         "listen": ("listen/endpoints", settings.listen),
         "multicast_scouting": ("scouting/multicast/enabled", settings.multicast_scouting),
+        "lease_s": ("transport/link/tx/lease", round(settings.lease_s * 1000)),
     }
     for name, (path, value) in fields.items():
         if name in chosen:
             config.insert_json5(path, json.dumps(value))
+    if "lease_s" in chosen:
+        config.insert_json5("transport/link/tx/keep_alive", json.dumps(KEEP_ALIVE_PER_LEASE))
     if settings.downsampling_hz:
         rules = [{"key_expr": key, "freq": rate} for key, rate in sorted(settings.downsampling_hz.items())]
         config.insert_json5("downsampling", json.dumps([{"id": "ingress-limits", "flows": ["ingress"],

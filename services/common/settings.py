@@ -55,6 +55,11 @@ class Section(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
+LEASE_S = 3.0
+"""The transport lease of every Magellan session, s (the deploy/zenoh files say the same)."""
+KEEP_ALIVE_PER_LEASE = 4
+
+
 class ZenohSettings(Section):
     """How the service joins the Zenoh network."""
 
@@ -69,6 +74,15 @@ class ZenohSettings(Section):
     )
     multicast_scouting: bool = Field(default=False, description="Multicast discovery; unreliable in containers.")
     config_file: Path | None = Field(default=None, description="A zenoh json5 config; the fields above override it.")
+    lease_s: float = Field(
+        default=LEASE_S,
+        ge=1.0,
+        le=60.0,
+        description="Zenoh's transport lease: a link silent this long is closed and the liveliness tokens that came "
+        "over it are withdrawn (the laptop's Wi-Fi gone: the robot safe-stops after this); keep-alives go four "
+        "times per lease. A receiver that stalls longer than this under a lossless stream is cut too: no callback "
+        "may block Zenoh's thread that long (docs/reliability.md). Zenoh's own default is 10 s.",
+    )
     downsampling_hz: dict[str, float] = Field(
         default_factory=dict,
         max_length=256,

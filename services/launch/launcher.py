@@ -16,6 +16,7 @@ then SIGKILL after a grace period, and waits for every process it started.
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import re
 import signal
@@ -37,6 +38,8 @@ from services.common.session import open_session
 from services.common.settings import ZenohMode, ZenohSettings
 from services.launch import subscription
 from services.launch.profile import ROOT, Profile, ServiceSpec, expand
+
+log = logging.getLogger(__name__)
 
 DEFAULT_VARIABLES = {"lockstep": "false", "bridge_port": "8765"}
 """Profile variables a caller may leave out."""
@@ -140,6 +143,9 @@ class Launcher:
         self.health_seen: dict[str, float] = {}
         """Wall time of each service's last health message (the watchdog's input)."""
         self.watchdog_kills: list[tuple[str, float]] = []
+        self.late_health: dict[str, float] = {}
+        """Per service, the longest silence of its health that stayed under the watchdog (slow but alive)."""
+        self._late_now: set[str] = set()
         self._health = self.session.declare_subscriber(subscription(keys.HEALTH, robot), self._on_health)
         self.colours = {s.name: COLOURS[i % len(COLOURS)] for i, s in enumerate(profile.services)}
         self.stopping = False
@@ -192,7 +198,18 @@ class Launcher:
             last = self.health_seen.get(name, 0.0)
             if limit is None or running.process.poll() is not None or self.stopping or last < running.started_at:
                 continue  # a process is watched from its own first health message on (not its predecessor's)
-            if now - last > limit:
+            silent = now - last
+            if silent > limit / 2 and name not in self._late_now:
+                self._late_now.add(name)  # said once per silence: slow, not hung (yet)
+                line = f"health {silent:.1f} s late (the watchdog waits {limit:g} s): slow but alive so far"
+                log.warning("%s: %s", name, line)
+                if self.echo:
+                    self.echo(name, self.colours[name], line)
+            elif silent <= limit / 2 and name in self._late_now:
+                self._late_now.discard(name)
+            if limit / 2 < silent <= limit:
+                self.late_health[name] = max(self.late_health.get(name, 0.0), silent)
+            if silent > limit:
                 if self.echo:
                     self.echo(name, self.colours[name], f"no health for {now - last:.1f} s: killing it (watchdog)")
                 self.watchdog_kills.append((name, now))

@@ -201,6 +201,7 @@ class Localization:
     def reset(self, _params: Any) -> Reset:
         with self.lock:
             self.estimator.reset()
+        self.publish_conditions(0)  # pose_valid falls now, not at the next period: the machine must wait for it
         return Reset(reset=True)
 
     def select_filter(self, params: SelectFilter) -> FilterSelected:

@@ -12,6 +12,7 @@ layer; ``skip_cone`` gives up a bonus cone (never the destination).
 from __future__ import annotations
 
 import base64
+import collections
 import itertools
 import logging
 import math
@@ -31,6 +32,7 @@ from schemas.catalog import (
     ConeDone,
     ConeSkipped,
     MapLoaded,
+    NewMission,
     ObstacleAdded,
     ObstaclesCleared,
     Planned,
@@ -52,6 +54,8 @@ from services.planner.planning import Plan, PlanFailure, Point, plan, plan_local
 from services.planner.settings import PlannerSettings, PlannerTable, costmap_for
 
 NAME = "planner"
+SCAN_BACKLOG = 64
+"""Scans kept while a plan runs (6 s at 10 Hz): older ones are dropped, the newer see the same places."""
 CONE_CLEARANCE_M = 1.5
 """An obstacle reported this near a mission cone is the cone itself (sonar sees cones): not added."""
 log = logging.getLogger(__name__)
@@ -110,6 +114,10 @@ class Planner:
         self.goal: tuple[str | None, Point] | None = None
         self.route: list[Point] = []
         self.lock = threading.Lock()
+        self.scans: collections.deque[tuple[tuple[float, float, float], SonarScan, float]] = collections.deque(
+            maxlen=SCAN_BACKLOG
+        )
+        """Scans that arrived while a plan held the lock, oldest first."""
         self.route_pub = node.publisher(keys.ROUTE)
         self.costmap_pub = node.publisher(keys.COSTMAP)
         self.costmap_sent: tuple[int, np.ndarray] | None = None
@@ -135,11 +143,28 @@ class Planner:
         p = self.pose
         q = p.orientation
         yaw = yaw_of(q.w, q.x, q.y, q.z)
+        self.scans.append(((p.position_m.x, p.position_m.y, yaw), scan, self.now_s()))
+        # Zenoh's thread never waits for a plan: a receiver stalled past the lease loses its links, and the
+        # orchestrator would see the planner die (docs/reliability.md). A scan that meets a plan under way is
+        # marked by the next scan, or by the next plan before it starts. In lockstep the step waits anyway.
+        if self.node.lockstep:
+            self.lock.acquire()
+        elif not self.lock.acquire(blocking=False):
+            self.node.counters.add("sonar_deferred")
+            return
+        try:
+            self._mark_scans()
+        finally:
+            self.lock.release()
+
+    def _mark_scans(self) -> None:
+        """Mark and clear the local layer along every scan not marked yet (under ``self.lock``)."""
         cones = [t.position for t in self.mission.targets]
-        with self.lock:
-            self.costmap.layer.scan((p.position_m.x, p.position_m.y, yaw), scan.ranges_m, scan.angles_rad,
-                                    scan.max_range_m, self.now_s(), offset_m=self.rover.sonar.ring_radius_m,
-                                    ignore=cones, ignore_m=CONE_CLEARANCE_M)  # fmt: skip
+        while self.scans:
+            pose, scan, at_s = self.scans.popleft()
+            self.costmap.layer.scan(pose, scan.ranges_m, scan.angles_rad, scan.max_range_m, at_s,
+                                    offset_m=self.rover.sonar.ring_radius_m, ignore=cones,
+                                    ignore_m=CONE_CLEARANCE_M)  # fmt: skip
 
     def _berth(self) -> None:
         """The soft cost's berth from the pose's uncertainty (the larger horizontal standard deviation)."""
@@ -182,6 +207,7 @@ class Planner:
 
     def _plan(self, start: Point, goal: Point) -> Plan:
         table = self.table
+        self._mark_scans()
         self._berth()
         local = int(self.costmap.local.sum())
         result = plan_local(self.costmap, start, goal, self.now_s(), recent_s=table.obstacle_recent_s,
@@ -286,6 +312,20 @@ class Planner:
             self.node.counters.add("local_layer_cleared")
             return ObstaclesCleared(cleared_marks=marked)
 
+    def new_mission(self, _params: Any) -> NewMission:
+        """A new run of the same mission (the robot back at the start line): the order is worked out again from
+        where the robot is, every cone is to do, and what the sonar marked last time is forgotten."""
+        with self.lock:
+            marked = self.costmap.layer.marked()
+            self.costmap.clear_local()
+            self.mission = Progress(self.mission.targets)
+            self.goal, self.route = None, []
+            self.route_ready.publish(False)
+            self.complete.update(False)
+            self.node.counters.add("missions")
+            log.info("new mission: %d cones to do", len(self.mission.targets))
+            return NewMission(cones=len(self.mission.targets), cleared_marks=marked)
+
     def cells(self) -> np.ndarray:
         """The cost map as ``CostCell`` bytes: the map's obstacles, the sonar's marks, the inflation round both."""
         costmap = self.costmap
@@ -355,6 +395,7 @@ def build(node: Node, settings: PlannerSettings) -> None:
     node.serve("next_cone", planner.next_cone)
     node.serve("clear_obstacles", planner.clear_obstacles)
     node.serve("skip_cone", planner.skip_cone)
+    node.serve("new_mission", planner.new_mission)
     node.every(settings.planner.costmap_period_s, planner.publish_costmap, name="costmap")
     planner.complete.publish(False)
     planner.route_ready.publish(False)

@@ -149,6 +149,16 @@ class Simulation:
         if button == "start":
             self.referee.start(self.t_s)
 
+    def reset(self) -> None:
+        """A new run on the same course: the rover back at the start and at rest, the referee's score cleared,
+        the buttons released. Simulated time, the sensors' noise streams and the encoders' counts go on, as
+        they would on a robot carried back to the start line."""
+        self.world.reset()
+        self.phi, self.v_mps, self.omega_rps = [0.0, 0.0], 0.0, 0.0
+        self.referee = Referee(self.course.mission, self.settings.knock_speed_mps)
+        self.buttons_until = {"start": -1.0, "stop": -1.0}
+        self.frozen_jpeg = None
+
     # ------------------------------------------------------------------ stepping
 
     def step(self) -> list[Output]:

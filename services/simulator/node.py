@@ -92,6 +92,10 @@ class SimulatorRunner:
                 self.sim.set_estop(value.engaged)
             elif kind == "press":
                 self.sim.press(value)
+            elif kind == "reset":  # between steps, on the physics thread
+                self.sim.reset()
+                log.info("reset at %.1f s: the rover back at the start, the referee cleared", self.sim.t_s)
+                value.put(self.sim.t_s)
 
     def _step(self, *, with_clock: bool = True) -> None:
         """One physics step and its messages (the start button pressed at its configured time)."""
@@ -120,6 +124,7 @@ class SimulatorRunner:
         while not stop.is_set():
             if self.paused.is_set():
                 stop.wait(0.05)
+                self._drain()
                 pace.restart(self.sim.t_s)
                 continue
             self._drain()
@@ -173,6 +178,7 @@ class SimulatorRunner:
         while not stop.is_set():
             if self.paused.is_set():
                 stop.wait(0.05)
+                self._drain()
                 pace.restart(self.sim.t_s)
                 continue
             first = node.step_stats.steps < FIRST_STEPS
@@ -229,10 +235,19 @@ def build(node: Node, settings: SimulatorSettings) -> None:
     def status(_params: BaseModel) -> SimStatus:
         return sim.status(paused=runner.paused.is_set())
 
+    def reset(_params: BaseModel) -> SimTime:
+        done: queue.Queue[float] = queue.Queue()
+        runner.inbox.put(("reset", done))
+        try:
+            return SimTime(sim_time_s=done.get(timeout=10.0))
+        except queue.Empty:
+            raise ActionError("the physics loop did not take the reset within 10 s") from None
+
     node.serve("press", press)
     node.serve("pause", pause)
     node.serve("resume", resume)
     node.serve("status", status)
+    node.serve("reset", reset)
     node.worker(runner.run, name="physics")
 
 

@@ -208,6 +208,18 @@ class World:
         self.touching.discard(name)
         self._last_touch_s[name] = self.now_s
 
+    def reset(self) -> None:
+        """The rover back on the course's start, at rest, touching nothing (a new run in the same world: the
+        team carries the robot back to the start line)."""
+        start = self.course.start
+        for body in (self.body, self.control):
+            body.position = (start.x_m, start.y_m)
+            body.angle = start.yaw_rad
+            body.velocity, body.angular_velocity = (0.0, 0.0), 0.0
+        self.space.reindex_shapes_for_body(self.body)
+        self.contacts, self.touching = Contacts(), set()
+        self._last_touch_s.clear()
+
     # ------------------------------------------------------------------ queries
 
     def pose(self) -> tuple[float, float, float]:

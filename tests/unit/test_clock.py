@@ -5,6 +5,8 @@ from __future__ import annotations
 import threading
 import time
 
+import pytest
+
 from services.common.clock import SimClock, TimerSet, WallClock
 from services.common.kinematics import NS_PER_S
 
@@ -37,7 +39,7 @@ def test_sim_clock_wait_stops_on_stop_event() -> None:
     assert clock.wait_until(10 * NS_PER_S, stop) is False
 
 
-def test_timers_follow_sim_time_and_skip_missed_ticks() -> None:
+def test_timers_follow_sim_time_and_skip_missed_ticks(caplog: pytest.LogCaptureFixture) -> None:
     clock, stop = SimClock(), threading.Event()
     clock.advance(0)
     timers = TimerSet(clock)
@@ -60,6 +62,10 @@ def test_timers_follow_sim_time_and_skip_missed_ticks() -> None:
     assert fast[:10] == [step * NS_PER_S // 10 for step in range(1, 11)]
     assert len(fast) == 11
     assert timers.timers[0].overruns == 19
+    # the skipped ticks are said in the log (once: the next report waits 30 s of clock time)
+    late = [r.getMessage() for r in caplog.records if "running late" in r.getMessage()]
+    assert late[0].startswith("timer fast running late: 19 tick(s) of 100 ms skipped"), late
+    assert any(m.startswith("timer slow running late") for m in late) and len(late) == 2, late
     # a tick reports the clock time at which it fired: deadlines 0.25, 0.5, 0.75, 1.0 s fall at 0.3, 0.5, 0.8, 1.0 s
     assert slow[:4] == [3 * NS_PER_S // 10, 5 * NS_PER_S // 10, 8 * NS_PER_S // 10, NS_PER_S]
 

@@ -91,7 +91,14 @@ def test_the_default_mission_is_valid() -> None:
         "skip_cone",
         "finish",
     }
-    assert [name for name, state in spec.states.items() if state.final] == ["finish"]
+    assert not [name for name, state in spec.states.items() if state.final]
+    # after the finish the start button runs the mission again, from a fresh estimate and the first cone
+    (again,) = spec.states["finish"].rules
+    assert again.target == "define_origin" and again.condition.name == "start_pressed"
+    assert [action.name for action in again.actions] == [
+        "reset",
+        "new_mission",
+    ]  # localization.reset, planner.new_mission
 
 
 @pytest.mark.parametrize(

@@ -11,6 +11,8 @@ from pydantic import Field
 from services.common.service import add_common_flags, overrides_from
 from services.common.session import zenoh_config
 from services.common.settings import (
+    KEEP_ALIVE_PER_LEASE,
+    LEASE_S,
     CommonSettings,
     Section,
     SettingsError,
@@ -18,6 +20,7 @@ from services.common.settings import (
     load_settings,
     parse_assignment,
 )
+from services.launch.profile import ROOT
 
 
 class PlannerTable(Section):
@@ -151,3 +154,21 @@ def test_zenoh_config_carries_the_settings(tmp_path) -> None:
     assert plain.get_json("mode") == '"peer"' and plain.get_json("scouting/multicast/enabled") == "false"
     with pytest.raises(SettingsError, match="does not exist"):
         load_settings(CommonSettings, environ={}, overrides={"zenoh": {"config_file": str(tmp_path / "none")}})
+
+
+def test_every_session_holds_the_same_lease() -> None:
+    """A link silent LEASE_S is gone, on every session: the typed default and every deploy/zenoh file agree (the
+    lease is negotiated per link, so a file with Zenoh's 10 s would hide a lost laptop for 10 s)."""
+    plain = zenoh_config(load_settings(CommonSettings, environ={}, overrides={}).zenoh)
+    assert plain.get_json("transport/link/tx/lease") == str(round(LEASE_S * 1000))
+    assert plain.get_json("transport/link/tx/keep_alive") == str(KEEP_ALIVE_PER_LEASE)
+    files = sorted((ROOT / "deploy" / "zenoh").glob("*.json5"))
+    assert len(files) >= 9
+    for path in files:
+        config = zenoh.Config.from_file(str(path))
+        assert config.get_json("transport/link/tx/lease") == str(round(LEASE_S * 1000)), path
+        assert config.get_json("transport/link/tx/keep_alive") == str(KEEP_ALIVE_PER_LEASE), path
+    shorter = load_settings(CommonSettings, environ={}, overrides={"zenoh": {"lease_s": 1.5}})
+    assert zenoh_config(shorter.zenoh).get_json("transport/link/tx/lease") == "1500"
+    with pytest.raises(SettingsError, match="lease_s"):
+        load_settings(CommonSettings, environ={}, overrides={"zenoh": {"lease_s": 0.1}})
