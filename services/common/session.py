@@ -9,6 +9,10 @@ import zenoh
 from services.common.settings import KEEP_ALIVE_PER_LEASE, ZenohMode, ZenohSettings
 
 
+BLOCK_WAIT = "transport/link/tx/queue/congestion_control/block/wait_before_close"
+"""Microseconds a blocking put waits for room in a peer's queue before Zenoh closes the link to it."""
+
+
 def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
     """A ``zenoh.Config`` from the settings: the json5 file first, then the typed fields over it.
 
@@ -26,6 +30,7 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
         "listen": ("listen/endpoints", settings.listen),
         "multicast_scouting": ("scouting/multicast/enabled", settings.multicast_scouting),
         "lease_s": ("transport/link/tx/lease", round(settings.lease_s * 1000)),
+        "block_s": (BLOCK_WAIT, round(settings.block_s * 1e6)),
     }
     for name, (path, value) in fields.items():
         if name in chosen:

@@ -58,6 +58,8 @@ class Section(BaseModel):
 LEASE_S = 3.0
 """The transport lease of every Magellan session, s (the deploy/zenoh files say the same)."""
 KEEP_ALIVE_PER_LEASE = 4
+BLOCK_S = 1.0
+"""How long a lossless message may wait for a peer's queue, s (the deploy/zenoh files say the same)."""
 
 
 class ZenohSettings(Section):
@@ -82,6 +84,15 @@ class ZenohSettings(Section):
         "over it are withdrawn (the laptop's Wi-Fi gone: the robot safe-stops after this); keep-alives go four "
         "times per lease. A receiver that stalls longer than this under a lossless stream is cut too: no callback "
         "may block Zenoh's thread that long (docs/reliability.md). Zenoh's own default is 10 s.",
+    )
+    block_s: float = Field(
+        default=BLOCK_S,
+        gt=0.0,
+        le=60.0,
+        description="How long a lossless message waits for a peer that does not take it before the link to that "
+        "peer is closed (its liveliness then goes: a safe stop, and a resume when it is back). Shorter than the "
+        "lease, so a dead laptop cannot hold a router's forwarding, and the robot's e-stop with it, for longer. "
+        "Zenoh's own default is 5 s.",
     )
     downsampling_hz: dict[str, float] = Field(
         default_factory=dict,

@@ -69,6 +69,12 @@ class RunResult:
     """Per key: sent by its publisher (its last health report) but not recorded by then."""
     recording_error: str | None = None
     """Why the recorder stopped writing (a full disk), if it did; the run went on."""
+    restarts: dict[str, int] = field(default_factory=dict)
+    """Per service, how often the launcher restarted it."""
+    watchdog_kills: list[str] = field(default_factory=list)
+    """Services the launcher's health watchdog killed (silent for their ``watchdog_s``), in order."""
+    late_health: dict[str, float] = field(default_factory=dict)
+    """Per service, the longest silence of its health under the watchdog's limit (slow but alive), s."""
 
     def as_json(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -145,6 +151,7 @@ def run(  # noqa: PLR0915  # the run from start to report, in the order it happe
     reason = "the mission finished"
     final: RefereeReport | None = None
     cpu: dict[str, float] = {}
+    supervised: tuple[dict[str, int], list[str], dict[str, float]] = ({}, [], {})
     try:
         recorder = Recorder(launcher.session, run_dir / "run.mcap", robot=robot,
                             clock=log_clock or ("sim" if _follows_sim_clock(spec) else "wall"))  # fmt: skip
@@ -176,6 +183,8 @@ def run(  # noqa: PLR0915  # the run from start to report, in the order it happe
         status = launcher.client.run(catalog.action("simulator", "status"), SimStatus, timeout_s=5.0)
         final = RefereeReport.model_validate({**status.referee, "header": {"stamp_ns": 0}})
         cpu = launcher.cpu_seconds()
+        supervised = ({name: r.restarts for name, r in launcher.running.items()},
+                      [name for name, _at in launcher.watchdog_kills], dict(launcher.late_health))  # fmt: skip
     finally:
         for subscriber in subscribers:
             subscriber.undeclare()
@@ -204,6 +213,9 @@ def run(  # noqa: PLR0915  # the run from start to report, in the order it happe
         cpu_s=cpu,
         messages_missing=recorder.missing(),
         recording_error=recorder.error,
+        restarts=supervised[0],
+        watchdog_kills=supervised[1],
+        late_health=supervised[2],
     )
 
 

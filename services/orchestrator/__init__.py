@@ -5,7 +5,7 @@ from services.common.interface import Interface
 
 INTERFACE = Interface(
     "orchestrator",
-    subscribes=(keys.BUTTONS, keys.ESTOP, keys.CONDITION),
+    subscribes=(keys.BUTTONS, keys.ESTOP, keys.CONDITION, keys.HEALTH),
     watches=(keys.ALIVE,),
     queries=(keys.ACTION, keys.REGISTRY),
 )

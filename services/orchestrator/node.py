@@ -70,6 +70,10 @@ class Orchestrator:
         """Modules whose token went away since the last safe stop for that reason."""
         self.stopped_for_module = False
         self.lock = threading.Lock()
+        self.heard: dict[str, float] = {}
+        """Wall time (monotonic) of each module's last health message."""
+        self.silenced: set[str] = set()
+        """Modules lost because their health went silent (back with their next health message)."""
         self.last_reason = ""
 
     def now_s(self) -> float:
@@ -92,15 +96,49 @@ class Orchestrator:
         if service not in self.spec.services:
             return
         if sample.kind == zenoh.SampleKind.DELETE:
+            self._lose(service, "liveliness token gone")
+        else:
+            self._back(service)
+
+    def _lose(self, service: str, why: str) -> None:
+        with self.lock:
+            known = service in self.lost
             self.alive.discard(service)
             self.lost.add(service)
-            self.events.put(("safe_stop", f"lost the {service} service (liveliness token gone)"))
-        else:
+        if not known:
+            self.events.put(("safe_stop", f"lost the {service} service ({why})"))
+
+    def _back(self, service: str) -> None:
+        with self.lock:
             self.alive.add(service)
             self.lost.discard(service)
-            if not self.lost and self.settings.orchestrator.resume_when_back:
-                # every module the file uses is back (the launcher or systemd restarted it): carry on
-                self.events.put(("auto_resume", service))
+            resume = not self.lost and self.settings.orchestrator.resume_when_back
+        if resume:  # every module the file uses is back (restarted, or its link is): carry on
+            self.events.put(("auto_resume", service))
+
+    def on_health(self, service: str) -> None:
+        """A module's heartbeat: one silent for ``silence_s`` is lost, and back with its next one. The token
+        says the same when Zenoh delivers its end; through a router that can come 10 s late (the link to a
+        laptop cut), and the heartbeat does not wait for it."""
+        now = time.monotonic()
+        with self.lock:
+            self.heard[service] = now
+            silent = service in self.silenced
+            self.silenced.discard(service)
+        if silent:
+            log.info("%s's health is back", service)
+            self._back(service)
+
+    def watch_health(self, stop: threading.Event) -> None:
+        """Every quarter second (wall time), lose the modules whose health went silent."""
+        limit = self.settings.orchestrator.silence_s
+        while not stop.wait(0.25):
+            now = time.monotonic()
+            with self.lock:
+                quiet = [(s, now - t) for s, t in self.heard.items() if now - t > limit and s not in self.silenced]
+                self.silenced.update(s for s, _ in quiet)
+            for service, silent_s in quiet:
+                self._lose(service, f"no health for {silent_s:.1f} s")
 
     # ------------------------------------------------------------------ effects
 
@@ -315,6 +353,13 @@ def _forward(orchestrator: Orchestrator, service: str) -> Callable[[ConditionEve
     return on_event
 
 
+def _heartbeat(orchestrator: Orchestrator, service: str) -> Callable[[Any], None]:
+    def on_health(_message: Any) -> None:
+        orchestrator.on_health(service)
+
+    return on_health
+
+
 def wait_for_modules(node: Node, spec: FsmSpec, timeout_s: float) -> list[Any]:
     """Registries of every module the file uses, once all are alive; ``NotReady`` after ``timeout_s``."""
     client = ServiceClient(node.session, robot=node.robot, caller=NAME)
@@ -351,6 +396,9 @@ def build(node: Node, settings: OrchestratorSettings) -> None:
         node.subscribe(keys.CONDITION, _forward(orchestrator, service), service=service)
     orchestrator.alive |= set(spec.services)
     node.watch(keys.ALIVE, orchestrator.on_liveliness)
+    for service in sorted(spec.services):
+        node.subscribe(keys.HEALTH, _heartbeat(orchestrator, service), service=service, immediate=True)
+    node.worker(orchestrator.watch_health, name="heartbeats")
     node.every(1.0, lambda _now: orchestrator.publish_state(), name="state")
     node.every(table.tick_period_s, orchestrator.tick, name="tick")
     node.idle_when(orchestrator.idle)

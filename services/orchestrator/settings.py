@@ -24,6 +24,14 @@ class OrchestratorTable(Section):
     resume_when_back: bool = Field(
         default=True, description="Leave a safe stop caused by a lost module once every module is alive again."
     )
+    silence_s: float = Field(
+        default=3.5,
+        gt=1.0,
+        le=60.0,
+        description="A module whose health (1 Hz) has not arrived for this long, wall time, is lost as if its "
+        "liveliness token had gone, and back when its health is (a router may deliver the token's end late: "
+        "docs/reliability.md, 'A lost link').",
+    )
     state_file: Path | None = Field(
         default=None,
         description="Where the machine's state is kept across a restart (a crash, or systemd's watchdog): a "

@@ -34,6 +34,8 @@ MIN_WAIT_S = 0.001
 """Shorter waits for the wall clock are skipped (the sleep would overshoot them)."""
 REPORT_PERIOD_S = 5.0
 """The simulator logs its real-time factor this often, s of wall time."""
+BEHIND_S = 0.25
+"""Wall time the simulation may fall behind its pace before it says so (at most once a report period)."""
 
 NAME = "simulator"
 LOCKSTEP_START_S = 1.0
@@ -49,17 +51,24 @@ class Pace:
         self.speed, self.mode = speed, mode
         self.restart(sim_s)
         self.last_report, self.sim_at_report = self.wall0, sim_s
+        self.behind_said = -REPORT_PERIOD_S
 
     def restart(self, sim_s: float) -> None:
         """Count from here (after a pause)."""
         self.wall0, self.sim0 = time.monotonic(), sim_s
 
     def keep(self, sim_s: float, stop: threading.Event) -> None:
-        """Wait until the wall clock has caught up with ``sim_s``; report the rate now and then."""
+        """Wait until the wall clock has caught up with ``sim_s``; report the rate now and then, and say when
+        the simulation falls behind its pace (a starved CPU)."""
+        now = time.monotonic()
         if self.speed > 0:
-            ahead = self.wall0 + (sim_s - self.sim0) / self.speed - time.monotonic()
+            ahead = self.wall0 + (sim_s - self.sim0) / self.speed - now
             if ahead > MIN_WAIT_S:
                 stop.wait(ahead)
+            elif -ahead > BEHIND_S and now - self.behind_said >= REPORT_PERIOD_S:
+                log.warning("%.2f s behind %gx real time at %.1f s: the machine is slower than the pace", -ahead,
+                            self.speed, sim_s)  # fmt: skip
+                self.behind_said = now
         now = time.monotonic()
         if now - self.last_report >= REPORT_PERIOD_S:
             rate = (sim_s - self.sim_at_report) / (now - self.last_report)

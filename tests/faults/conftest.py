@@ -1,3 +1,3 @@
-from tests.integration.conftest import hub
+from tests.integration.conftest import hosts, hub
 
-__all__ = ["hub"]
+__all__ = ["hosts", "hub"]

@@ -5,6 +5,9 @@ from collections.abc import Iterator
 import pytest
 
 from tests.integration.harness import Hub
+from tests.integration.netns import hosts
+
+__all__ = ["hosts", "hub"]
 
 
 @pytest.fixture

@@ -13,10 +13,8 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -24,47 +22,9 @@ import pytest
 from services.launch.profile import load_profile
 from services.simulator.settings import COURSES
 from tests.integration.harness import ROOT
+from tests.integration.netns import ROBOT_ADDRESS, Hosts
 
 LAPTOP_SIDE = {"localization", "planner", "motion", "vision"}
-SUBNET = "10.213.77"
-
-
-def _ip(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=20)
-
-
-@pytest.fixture
-def namespaces() -> Iterator[tuple[str, str]]:
-    if shutil.which("ip") is None:
-        pytest.skip("no `ip` command (iproute2) on this machine")
-    if os.geteuid() != 0:
-        pytest.skip("network namespaces need root; run as root (CI does) for the multi-host test")
-    tag = f"mg{os.getpid() % 100000}"
-    robot, laptop = f"{tag}-robot", f"{tag}-laptop"
-    made = _ip("netns", "add", robot)
-    if made.returncode != 0:
-        pytest.skip(f"cannot create a network namespace here: {made.stderr.strip()}")
-    try:
-        steps = [
-            ("netns", "add", laptop),
-            ("link", "add", f"{tag}a", "type", "veth", "peer", "name", f"{tag}b"),
-            ("link", "set", f"{tag}a", "netns", robot),
-            ("link", "set", f"{tag}b", "netns", laptop),
-            ("-n", robot, "addr", "add", f"{SUBNET}.1/24", "dev", f"{tag}a"),
-            ("-n", laptop, "addr", "add", f"{SUBNET}.2/24", "dev", f"{tag}b"),
-            ("-n", robot, "link", "set", f"{tag}a", "up"),
-            ("-n", laptop, "link", "set", f"{tag}b", "up"),
-            ("-n", robot, "link", "set", "lo", "up"),
-            ("-n", laptop, "link", "set", "lo", "up"),
-        ]
-        for step in steps:
-            done = _ip(*step)
-            if done.returncode != 0:
-                pytest.skip(f"cannot wire the namespaces (ip {' '.join(step)}): {done.stderr.strip()}")
-        yield robot, laptop
-    finally:
-        for name in (robot, laptop):
-            _ip("netns", "del", name)
 
 
 DRIVER = """
@@ -81,10 +41,8 @@ print(json.dumps(result.as_json()))
 
 
 @pytest.mark.timeout(330)
-def test_the_short_course_completes_with_the_stack_split_over_two_hosts(
-    namespaces: tuple[str, str], tmp_path: Path
-) -> None:
-    robot, laptop = namespaces
+def test_the_short_course_completes_with_the_stack_split_over_two_hosts(hosts: Hosts, tmp_path: Path) -> None:
+    robot, laptop = hosts.robot, hosts.laptop
     sim, _ = load_profile("sim")
     services = []
     for spec in sim.services:
@@ -93,7 +51,7 @@ def test_the_short_course_completes_with_the_stack_split_over_two_hosts(
             update["wrapper"] = ["ip", "netns", "exec", laptop]
         services.append(spec.model_copy(update=update))
     split = sim.model_copy(update={"name": "two-hosts", "services": services})
-    router = f"tcp/{SUBNET}.1:7447"
+    router = f"tcp/{ROBOT_ADDRESS}:7447"
     done = subprocess.run(
         ["ip", "netns", "exec", robot, sys.executable, "-c", DRIVER, split.model_dump_json(),
          str(COURSES / "open_field.toml"), str(tmp_path / "run"), router],
