@@ -8,7 +8,6 @@ import zenoh
 
 from services.common.settings import KEEP_ALIVE_PER_LEASE, ZenohMode, ZenohSettings
 
-
 BLOCK_WAIT = "transport/link/tx/queue/congestion_control/block/wait_before_close"
 """Microseconds a blocking put waits for room in a peer's queue before Zenoh closes the link to it."""
 

@@ -158,8 +158,9 @@ def test_zenoh_config_carries_the_settings(tmp_path) -> None:
 
 
 def test_every_session_holds_the_same_lease() -> None:
-    """A link silent LEASE_S is gone and a peer that takes no lossless message for BLOCK_S is cut, on every session: the typed default and every deploy/zenoh file agree (the
-    lease is negotiated per link, so a file with Zenoh's 10 s would hide a lost laptop for 10 s)."""
+    """A link silent LEASE_S is gone and a peer that takes no lossless message for BLOCK_S is cut, on every
+    session: the typed default and every deploy/zenoh file agree (the lease is negotiated per link, so a file
+    with Zenoh's 10 s would hide a lost laptop for 10 s)."""
     plain = zenoh_config(load_settings(CommonSettings, environ={}, overrides={}).zenoh)
     assert plain.get_json("transport/link/tx/lease") == str(round(LEASE_S * 1000))
     assert plain.get_json("transport/link/tx/keep_alive") == str(KEEP_ALIVE_PER_LEASE)
