@@ -16,6 +16,7 @@ then SIGKILL after a grace period, and waits for every process it started.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import logging
 import os
 import re
@@ -45,6 +46,17 @@ DEFAULT_VARIABLES = {"lockstep": "false", "bridge_port": "8765"}
 """Profile variables a caller may leave out."""
 
 COLOURS = ("cyan", "magenta", "green", "yellow", "blue", "red", "bright_cyan", "bright_magenta")
+
+
+PR_SET_PDEATHSIG = 1
+
+
+def _die_with_launcher() -> None:
+    """In the child, before the exec: SIGTERM when the launcher dies, however it dies (kill -9 too), so no
+    service outlives it holding the meeting point or the motors (Linux prctl; nothing elsewhere). SIGTERM
+    stops a service cleanly: its token released, its motors' stream ended."""
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 def free_port() -> int:
@@ -166,7 +178,12 @@ class Launcher:
         environ.update({k: expand([v], self.variables)[0] for k, v in spec.env.items()})
         environ["PYTHONUNBUFFERED"] = "1"
         process = subprocess.Popen(
-            self._command(spec), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=environ
+            self._command(spec),
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            env=environ,
+            preexec_fn=_die_with_launcher,  # noqa: PLW1509  # only prctl, async-signal-safe, before the exec
         )
         running = Running(spec, process, log_path, restarts)
         assert process.stdout is not None

@@ -4,7 +4,8 @@ The simulator publishes every sensor, the clock, the ground truth and the refere
 clock 500 Hz, wheels and ground truth 250 Hz, camera 50 Hz, ...; the physics step shrinks to 2 ms to carry
 them) while the whole stack flies the open field in real time and ``magellan sim``'s recorder writes the
 MCAP file. The recorder reports what it dropped (its queue overflowing) and, against each publisher's own
-count of what it sent (health ``out.<key>``), what it never saw. Target: zero dropped.
+count of what it sent (health ``out.<key>``), what it never saw. Target: zero dropped. And liveliness under
+that load: no live module reported lost (no safe stop), none restarted or killed by the watchdog.
 
 Reduced form (CI): 20 s. Full form: 60 s (``make faults``).
 """
@@ -40,6 +41,11 @@ def test_the_recorder_keeps_every_message_at_five_times_the_rates(tmp_path: Path
     print(f"{FACTOR}x rates for {result.wall_s:.0f} s wall: {result.messages_recorded} messages recorded "
           f"({per_s:.0f}/s), {result.messages_dropped} dropped, {missing} sent but not seen "
           f"{result.messages_missing}")  # fmt: skip
+    # liveliness under load: no module was lost to the machine, none restarted or killed by the watchdog
+    stops = [state for _t, state in result.states if state == "safe_stop"]
+    print(f"safe stops {len(stops)}, restarts {result.restarts}, watchdog kills {result.watchdog_kills}, "
+          f"late health {result.late_health}")  # fmt: skip
+    assert not stops and not any(result.restarts.values()) and not result.watchdog_kills
     assert result.messages_dropped == 0
     assert missing <= 0.001 * result.messages_recorded + 20  # still in flight when the last health was sent
     simulator_hz = FACTOR * sum(SimRates().model_dump().values())  # 1760 messages per simulated second

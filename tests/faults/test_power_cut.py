@@ -5,11 +5,13 @@ library's stream reader) reads up to the chunk the kill cut short, and `magellan
 a finished file (summary and all) holding every message up to there, in order, without a hole. With its disk
 full (a file-size limit, RLIMIT_FSIZE, fails its writes as a full disk would), it says so, stops writing and goes
 on running, and what it wrote reads back the same way. On a long day it splits its output into files of a
-bounded size, each finished, together holding every message in order."""
+bounded size, each finished, together holding every message in order. Killed with SIGKILL mid-mission,
+`magellan sim` takes every service with it, and its recording reads and recovers the same way."""
 
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -24,7 +26,8 @@ from mcap.stream_reader import StreamReader
 
 from schemas import keys
 from services.launch.recorder import Recorder
-from tests.integration.harness import Hub
+from services.simulator.settings import COURSES
+from tests.integration.harness import ROOT, Hub
 
 MAGELLAN = Path(sys.executable).with_name("magellan")
 POSES = 3000
@@ -164,3 +167,73 @@ def test_a_long_recording_goes_on_in_files_of_bounded_size_each_finished(hub: Hu
     assert [p.name for p in recorder.files[:3]] == ["day.mcap", "day.001.mcap", "day.002.mcap"]
     assert max(sizes) < split + 64 * 1024, "a file ends at the first flush past the limit"
     assert seqs == list(range(POSES)), "every pose, in order, across the files"
+
+
+def children_of(pid: int) -> list[int]:
+    """Processes whose parent is ``pid`` (Linux /proc)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+def running(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.timeout(180)
+def test_kill_9_of_the_stack_mid_run_leaves_no_service_behind_and_a_recording_that_recovers(tmp_path: Path) -> None:
+    """SIGKILL to ``magellan sim`` (launcher and recorder, one process) mid-mission, as a power cut to the machine
+    that runs it: every service dies with it (the launcher's parent-death signal: none is left holding the meeting
+    point or the motors), and the recording reads up to the cut and recovers."""
+    run_dir = tmp_path / "run"
+    with (tmp_path / "sim.log").open("wb") as log:
+        stack = subprocess.Popen([str(MAGELLAN), "sim", "--course", str(COURSES / "open_field.toml"), "--no-bridge",
+                                  "--run-dir", str(run_dir), "--listen", "tcp/127.0.0.1:0", "--json"],
+                                 stdout=log, stderr=subprocess.STDOUT, cwd=ROOT, start_new_session=True)  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        orchestrator = run_dir / "orchestrator.log"
+        while not (orchestrator.is_file() and "-> long_approach" in orchestrator.read_text()):
+            assert stack.poll() is None and time.monotonic() < deadline, (tmp_path / "sim.log").read_text()[-2000:]
+            time.sleep(0.2)
+        time.sleep(4.0)  # a few fsync periods into the mission
+        services = children_of(stack.pid)
+        assert len(services) >= 6, services  # the stack is up: every service a child
+        stack.kill()
+        stack.wait(timeout=10)
+        deadline = time.monotonic() + 10
+        while any(running(pid) for pid in services) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        left = [pid for pid in services if running(pid)]
+    finally:
+        if stack.poll() is None:
+            os.killpg(stack.pid, signal.SIGKILL)
+        for pid in children_of(stack.pid):
+            os.kill(pid, signal.SIGKILL)
+    cut = run_dir / "run.mcap"
+    read, stopped = stream_count(cut)
+    fixed = tmp_path / "fixed.mcap"
+    done = subprocess.run([str(MAGELLAN), "record", "--recover", str(cut), "-o", str(fixed)], capture_output=True,
+                          text=True, timeout=60)  # fmt: skip
+    assert done.returncode == 0, done.stdout + done.stderr
+    with fixed.open("rb") as stream:
+        reader = make_reader(stream)
+        assert reader.get_summary() is not None
+        stamps = [json.loads(m.data)["header"]["seq"] for _s, _c, m in reader.iter_messages(topics=[
+            f"{keys.ROOT}/bruce/sim/ground_truth"])]  # fmt: skip
+    print(f"kill -9 of magellan sim mid-mission: {len(services)} services, {len(left)} left after 10 s; the cut "
+          f"recording {cut.stat().st_size} bytes, the stream reader read {read} messages ({stopped}); recovered: "
+          f"{done.stdout.strip()}; {len(stamps)} ground truths, in order from the first")  # fmt: skip
+    assert not left, f"services outlived the launcher: {left}"
+    assert read > 1000 and stopped != "end of file"
+    assert stamps and stamps == sorted(stamps) and stamps == list(range(stamps[0], stamps[0] + len(stamps)))
