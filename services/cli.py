@@ -226,8 +226,8 @@ def soak(
     split_mb: Annotated[float, typer.Option(help="the recording goes on in a new file past this size, MB")] = 256.0,
 ) -> None:
     """The long day: one stack, the mission again and again (start, finish, reset, start); memory, descriptors
-    and threads of every service after each mission. Exit 0 if every mission touched the destination with no
-    collision and nothing grew."""
+    and threads of every service after each mission. Exit 0 if every mission touched the destination, nothing
+    restarted and nothing grew."""
     import datetime  # noqa: PLC0415
 
     from services.launch.soak import Mission, SoakResult, draw  # noqa: PLC0415
@@ -256,7 +256,9 @@ def soak(
     for name, change in result.growth().items():
         console.print(f"{name:>12s}: memory {100 * change['rss']:+.1f} %, descriptors {change['fds']:+.0f}, "
                       f"threads {change['threads']:+.0f} from the first mission to the last")  # fmt: skip
-    console.print(f"{len(result.missions)} missions in {result.wall_s / 3600:.2f} h; {len(result.recordings)} "
+    collisions = sum(m.collisions for m in result.missions)
+    console.print(f"{len(result.missions)} missions in {result.wall_s / 3600:.2f} h, {collisions} collision(s); "
+                  f"{len(result.recordings)} "
                   f"recording file(s); {directory / 'soak.json'}, {picture}")  # fmt: skip
     for failure in result.failures():
         errors.print(f"[red]{failure}[/red]")

@@ -5,9 +5,10 @@ After each mission the simulator's ``reset`` carries the robot back to the start
 simulated time going on) and the start button is pressed again; the FSM leaves ``finish`` for a new run
 (localization restarts from the next fix, the planner forgets the cones done). After every mission the
 resident memory, open file descriptors and threads of every service (and of this process, which records) are
-read from ``/proc``. The day passes if every mission touched the destination with no collision, no service
-was restarted, and from the first mission to the last no service's memory grew by more than ``growth_limit``
-nor its descriptors or threads at all.
+read from ``/proc``. The day passes if every mission touched the destination, no service was restarted, and
+from the first mission to the last no service's memory grew by more than ``growth_limit`` nor its
+descriptors or threads at all. Collisions are counted and reported (how well the robot drives is the
+evaluation's figure, ``magellan eval``; the soak asks whether it still does after hours).
 """
 
 from __future__ import annotations
@@ -101,7 +102,6 @@ class SoakResult:
     def failures(self) -> list[str]:
         """Why the day failed, one sentence each; empty if it passed."""
         out = [f"mission {m.index}: the destination was not touched" for m in self.missions if not m.touched]
-        out += [f"mission {m.index}: {m.collisions} collision(s)" for m in self.missions if m.collisions]
         out += [f"{name} was restarted {count} time(s)" for name, count in sorted(self.restarts.items()) if count]
         for name, change in self.growth().items():
             if change["rss"] > self.growth_limit:

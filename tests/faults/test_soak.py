@@ -1,9 +1,9 @@
 """A long day: one stack, the mission again and again (start, finish, reset, start), as `magellan soak` runs it.
 
 After every mission the resident memory, descriptors and threads of every service (and of the recording
-process) are read from /proc. Criteria: every mission touches the destination with no collision, no service
-restarted, from the first mission to the last no memory growth over 5 % and no descriptor or thread growth,
-the recorder never stopped or dropped, and its files bounded by the split size.
+process) are read from /proc. Criteria: every mission touches the destination, no service restarted, from
+the first mission to the last no memory growth over 5 % and no descriptor or thread growth, the recorder
+never stopped or dropped, and its files bounded by the split size. Collisions are printed, not judged here.
 
 Reduced form (CI): three missions of the open field, 4 MB recording files. Full form (``make faults``): the
 built-in course for ``MAGELLAN_SOAK_HOURS`` (default 2) hours of wall time, 256 MB files.
