@@ -49,7 +49,8 @@ SCENARIOS: dict[str, str] = {
     "sonar_stuck_at_max": OBSTACLE + "[[faults.sonar_stuck]]\nindex = 3\nvalue_m = 6.0\nstart_s = 0.0\n",
     "camera_frozen": "[[faults.camera_frozen]]\nstart_s = 20.0\nduration_s = 25.0\n",
 }
-REDUCED = ("gps_dropout_30s", "gps_jumps_20m", "sonar_stuck_at_0m", "camera_frozen")
+REDUCED = ("gps_dropout_30s", "gps_jumps_20m", "sonar_stuck_at_max", "camera_frozen")
+"""The reduced form (CI); the sonar stuck at 0 m (two minutes: the run slows past the bin) is the full form's."""
 
 
 def course_with(tmp_path: Path, name: str, extra: str) -> Path:

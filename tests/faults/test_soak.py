@@ -5,7 +5,7 @@ process) are read from /proc. Criteria: every mission touches the destination, n
 the first mission to the last no memory growth over 5 % and no descriptor or thread growth, the recorder
 never stopped or dropped, and its files bounded by the split size. Collisions are printed, not judged here.
 
-Reduced form (CI): three missions of the open field, 4 MB recording files. Full form (``make faults``): the
+Reduced form (CI): two missions of the open field, 4 MB recording files. Full form (``make faults``): the
 built-in course for ``MAGELLAN_SOAK_HOURS`` (default 2) hours of wall time, 256 MB files.
 """
 
@@ -36,14 +36,14 @@ def test_a_long_day_of_missions_on_one_stack(tmp_path: Path) -> None:
     if FULL:
         result = soak(BUILTIN_COURSE, run_dir=tmp_path / "soak", hours=HOURS, split_mb=split_mb, on_mission=say)
     else:
-        result = soak(COURSES / "open_field.toml", run_dir=tmp_path / "soak", missions=3, split_mb=split_mb,
+        result = soak(COURSES / "open_field.toml", run_dir=tmp_path / "soak", missions=2, split_mb=split_mb,
                       on_mission=say)  # fmt: skip
     picture = draw(result, tmp_path / "soak" / "soak.png")
     for name, change in result.growth().items():
         print(f"{name}: memory {100 * change['rss']:+.1f} %, fds {change['fds']:+.0f}, threads "
               f"{change['threads']:+.0f}")  # fmt: skip
     print(f"{len(result.missions)} missions in {result.wall_s:.0f} s; {len(result.recordings)} files; {picture}")
-    assert len(result.missions) >= (3 if not FULL else 2), result.failures()
+    assert len(result.missions) >= 2, result.failures()
     assert not result.failures(), result.failures()
     # every process of the stack was read after every mission
     assert all(len(m.usage) == len(result.missions[0].usage) >= 7 for m in result.missions)

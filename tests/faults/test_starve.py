@@ -7,8 +7,8 @@ service restarted or killed by the watchdog (slow but alive is not dead), no mod
 machine during the mission (a live module lost is the false loss of docs/reliability.md), and what degraded
 said in the logs (late timers, late health, the simulator behind its pace) is counted and printed.
 
-Reduced form (CI): the open field at 1x with a busy core. Full form: the built-in course, both profiles,
-each with a busy core and pinned to one core (four runs of about six minutes).
+Reduced form (CI): the open field at 2x real time with a busy core. Full form: the built-in course at 1x,
+both profiles, each with a busy core and pinned to one core (four runs of about six minutes).
 """
 
 from __future__ import annotations
@@ -43,12 +43,12 @@ def busy_core() -> Iterator[None]:
         hog.wait(timeout=10)
 
 
-def _run(tmp_path: Path, course: Path, profile: str, *, pinned: bool) -> dict[str, object]:
+def _run(tmp_path: Path, course: Path, profile: str, *, pinned: bool, speed: float) -> dict[str, object]:
     run_dir = tmp_path / "run"
     magellan = Path(sys.executable).with_name("magellan")
-    command = [str(magellan), "sim", "--course", str(course), "--profile", profile, "--no-lockstep", "--speed", "1",
-               "--no-bridge", "--json", "--run-dir", str(run_dir), "--listen", "tcp/127.0.0.1:0",
-               "--timeout", "900"]  # fmt: skip
+    command = [str(magellan), "sim", "--course", str(course), "--profile", profile, "--no-lockstep",
+               "--speed", f"{speed:g}", "--no-bridge", "--json", "--run-dir", str(run_dir),
+               "--listen", "tcp/127.0.0.1:0", "--timeout", "900"]  # fmt: skip
     if pinned:
         command = ["taskset", "-c", "0", *command]
     done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=960, env=clean_environment())
@@ -65,18 +65,19 @@ NAMES = [f"{profile}-{'one-core' if pinned else 'busy-core'}" for profile, pinne
 @pytest.mark.parametrize(("profile", "pinned"), CASES, ids=NAMES)
 def test_the_course_in_real_time_on_a_starved_cpu(tmp_path: Path, profile: str, pinned: bool) -> None:
     course = BUILTIN_COURSE if FULL else COURSES / "open_field.toml"
+    speed = 1.0 if FULL else 2.0
     if pinned:
-        result = _run(tmp_path, course, profile, pinned=True)
+        result = _run(tmp_path, course, profile, pinned=True, speed=speed)
     else:
         with busy_core():
-            result = _run(tmp_path, course, profile, pinned=False)
+            result = _run(tmp_path, course, profile, pinned=False, speed=speed)
     run_dir = Path(str(result["run_dir"]))
     logs = {path.stem: path.read_text(errors="replace") for path in run_dir.glob("*.log")}
     degraded = {name: len(DEGRADED.findall(text)) for name, text in logs.items() if DEGRADED.search(text)}
     states = [state for _t, state in result["states"]]  # type: ignore[attr-defined]
     finish = states.index("finish") if "finish" in states else len(states)
     lost = LOST.findall(logs.get("orchestrator", "").split("-> finish (")[0])
-    print(f"{profile} at 1x, {'pinned to one core' if pinned else 'one core kept busy'}: {result['reason']}; "
+    print(f"{profile} at {speed:g}x, {'pinned to one core' if pinned else 'one core kept busy'}: {result['reason']}; "
           f"destination {'touched' if result['destination_touched'] else 'NOT touched'} at {result['elapsed_s']:.1f} s "
           f"in {result['wall_s']:.0f} s wall; {result['collisions']} collisions; restarts {result['restarts']}; "
           f"watchdog kills {result['watchdog_kills']}; late health {result['late_health']}; lost during the mission "

@@ -211,6 +211,26 @@ def test_collisions_and_knocked_cones_are_recorded() -> None:
     assert result.touched and result.knocked, "hit at 2 m/s, over the 1.2 m/s knock speed"
 
 
+def test_reset_carries_the_rover_back_to_the_start_and_clears_the_referee() -> None:
+    sim = make(COURSES / "hidden_obstacle.toml")
+    start = sim.world.pose()
+    sim.press("start")
+    drive(sim, 20.0, 20.0, 12.0)  # into the trailer: a collision, the rover stopped against it
+    assert sim.referee.collisions == 1 and "trailer" in sim.world.touching
+    before_s = sim.t_s
+    sim.reset()
+    assert sim.world.pose() == pytest.approx(start)
+    assert sim.world.touching == set() and sim.v_mps == 0.0 and sim.phi == [0.0, 0.0]
+    report = sim.referee.report(stamp_ns=sim.t_ns, t_s=sim.t_s)
+    assert report.collisions == 0 and not report.destination_touched and report.elapsed_s == 0.0
+    assert sim.t_s == before_s, "simulated time goes on"
+    # the same world again: the second run meets the trailer as the first did
+    sim.press("start")
+    drive(sim, 20.0, 20.0, 12.0)
+    assert sim.referee.collisions == 1 and sim.referee.collided_with == ["trailer"]
+    assert sim.ground_truth().collisions == 1
+
+
 def test_camera_renders_an_orange_cone_ahead() -> None:
     sim = make(camera=True)
     goal = next(c for c in sim.world.cones if c.cone.name == "finish")
