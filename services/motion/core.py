@@ -119,6 +119,14 @@ def distance_to_segment(p: Point, a: Point, b: Point) -> float:
     return math.hypot(p[0] - a[0] - t * dx, p[1] - a[1] - t * dy)
 
 
+def _to_segment(p: Point, a: Point, b: Point) -> float:
+    """Distance from ``p`` to the segment ``a``-``b``."""
+    ax, ay, bx, by = a[0], a[1], b[0], b[1]
+    length2 = (bx - ax) ** 2 + (by - ay) ** 2
+    t = 0.0 if length2 == 0.0 else max(0.0, min(1.0, ((p[0] - ax) * (bx - ax) + (p[1] - ay) * (by - ay)) / length2))
+    return math.dist(p, (ax + t * (bx - ax), ay + t * (by - ay)))
+
+
 def _short_of_the_end(points: list[Point], standoff_m: float) -> list[Point]:
     """The route cut ``standoff_m`` (along its length) before its end; a route shorter than that shrinks to its
     start, so it is done at once and the approach, not the route, covers the last metres."""
@@ -272,9 +280,14 @@ class MotionCore:
             raise ValueError("no route to follow: plan one first (planner.plan_route)")
         if speed_mps is not None:
             self.cruise = speed_mps
+        again = self.following_id == self.route_id and pose is not None and len(self.waypoints) >= 2
         self.mode = Mode.FOLLOW
         self.follow_from = pose
-        self._start_route()
+        if again:
+            assert pose is not None
+            self._resume_route(pose)
+        else:
+            self._start_route()
 
     def approach(self, speed_mps: float | None = None) -> None:
         self.mode = Mode.APPROACH
@@ -299,6 +312,16 @@ class MotionCore:
         self.next_index = 1
         start = self.route[0] if self.follow_from is None else (self.follow_from[0], self.follow_from[1])
         self._begin_segment(start, self.waypoints[1])
+
+    def _resume_route(self, pose: Pose) -> None:
+        """Follow the route being followed again (after an avoidance or a stop, no new plan) from where the robot
+        is: toward the end of the segment nearest to it. Starting it over would send a robot far along the route
+        back to its first waypoint, into what it has just avoided (seen in the soak: 30 m detours, and walls)."""
+        here = (pose[0], pose[1])
+        nearest = min(range(1, len(self.waypoints)),
+                      key=lambda i: _to_segment(here, self.waypoints[i - 1], self.waypoints[i]))  # fmt: skip
+        self.next_index = nearest
+        self._begin_segment(here, self.waypoints[nearest])
 
     def _begin_segment(self, a: Point, b: Point) -> None:
         self.segment = (a, b)

@@ -173,3 +173,20 @@ def test_the_route_is_followed_to_its_standoff_short_of_the_cone() -> None:
     assert _short_of_the_end([(0.0, 0.0), (10.0, 0.0), (10.0, 1.0)], 2.0) == [(0.0, 0.0), (9.0, 0.0)]
     # a route shorter than the standoff is done where it starts: no blind charge from close by
     assert _short_of_the_end([(0.0, 0.0), (1.5, 0.0)], 2.0) == [(0.0, 0.0), (0.0, 0.0)]
+
+
+def test_following_the_same_route_again_resumes_from_where_the_robot_is() -> None:
+    core = MotionCore(MotionTable(), Drive())
+    route = [(0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0), (0.0, 20.0)]
+    core.set_route(route)
+    core.follow((0.0, 0.0, 0.0))
+    assert core.next_index == 1 and core.segment == ((0.0, 0.0), (10.0, 0.0))
+    # an avoidance took it off the route on the third segment; the machine stops it, then follows again
+    core.stop()
+    core.follow((5.0, 11.0, math.pi))
+    assert core.next_index == 3 and core.segment == ((5.0, 11.0), core.waypoints[3])
+    # a new plan starts at its beginning
+    core.set_route([(5.0, 11.0), (5.0, 20.0)])
+    core.stop()
+    core.follow((5.0, 11.0, 0.0))
+    assert core.next_index == 1 and core.segment[1] == core.waypoints[1]
