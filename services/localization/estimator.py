@@ -88,6 +88,7 @@ class Estimator:
         self.last_attitude_s = -math.inf
         self.last_gps_accepted_s: float | None = None
         self.gps_refused_since: float | None = None
+        self.attitude_refused_since: float | None = None
 
     # ------------------------------------------------------------------ state
 
@@ -98,6 +99,7 @@ class Estimator:
     def reset(self) -> None:
         """Forget the state; the next GPS fix (with an attitude) starts again."""
         self.filter, self.last_gps_accepted_s, self.gps_refused_since = None, None, None
+        self.attitude_refused_since = None
         self.counters["resets"] += 1
 
     def select(self, kind: FilterKind) -> None:
@@ -208,7 +210,13 @@ class Estimator:
             self.last_attitude_s = t_s
             q = attitude if float(attitude @ self.filter.x[Q]) >= 0.0 else -attitude
             noise = np.full(4, (0.5 * self.noise.attitude_rad) ** 2)
-            self._correct("attitude", q, ATTITUDE, noise, self.table.gating.attitude)
+            if self._correct("attitude", q, ATTITUDE, noise, self.table.gating.attitude):
+                self.attitude_refused_since = None
+            elif self.attitude_refused_since is None:
+                self.attitude_refused_since = t_s
+            elif t_s - self.attitude_refused_since >= self.table.gating.attitude_reset_after_s:
+                self.counters["attitude_restarts"] += 1
+                self._restart_attitude(q)
         return True
 
     def on_gps(
@@ -282,6 +290,17 @@ class Estimator:
         self.last_gps_accepted_s = self.t_s
         self.counters["starts"] += 1
         return True
+
+    def _restart_attitude(self, attitude: Array) -> None:
+        """Take the measured attitude as the state's, with the initial uncertainty and no correlation left."""
+        assert self.filter is not None
+        x, P = self.filter.x.copy(), self.filter.P.copy()
+        x[Q] = attitude
+        P[Q, :] = 0.0
+        P[:, Q] = 0.0
+        P[Q, Q] = np.eye(4) * (0.5 * self.noise.initial_attitude_rad) ** 2
+        self.filter = make_filter(self.filter.kind, x, P, self.geometry)
+        self.attitude_refused_since = None
 
     def _restart_position(self, position: Array, noise: Array) -> None:
         assert self.filter is not None

@@ -45,6 +45,12 @@ class Gating(Section):
     gps_reset_after_s: float = Field(
         default=15.0, gt=0.0, description="GPS refused for this long while fixes keep coming: restart the position."
     )
+    attitude_reset_after_s: float = Field(
+        default=10.0,
+        gt=0.0,
+        description="The attitude (TRIAD) refused for this long while it keeps coming: restart the heading from it "
+        "(a heading that drifted past the gate, on gyro bias while standing, is never corrected otherwise).",
+    )
 
 
 class LocalizationTable(Section):

@@ -19,6 +19,7 @@ from services.localization.estimator import Estimator
 from services.localization.filters import make_filter
 from services.localization.model import (
     DIM,
+    Q,
     euler_of,
     predict_one,
     process,
@@ -220,6 +221,23 @@ def test_a_gps_refused_for_long_restarts_the_position_there() -> None:
     assert estimator.counters["gps_position_restarts"] == 1
     estimate = estimator.estimate()
     assert estimate is not None and estimate.x[4] == pytest.approx(60.0, abs=3.0)
+
+
+def test_an_attitude_refused_for_long_restarts_the_heading_from_it() -> None:
+    """A heading off by more than the gate (gyro bias integrated while standing, turns missed on a starved CPU)
+    is corrected by nothing else: after attitude_reset_after_s of refusals it restarts from the attitude."""
+    estimator = started()
+    assert estimator.filter is not None
+    yaw0 = math.degrees(yaw_of(estimator.filter.x[Q]))
+    turned = np.array([2.5e-5, 0.0, -4e-5])  # the magnetometer of a robot turned 90 degrees, standing still
+    t = 1.0
+    while t < 1.0 + estimator.table.gating.attitude_reset_after_s + 1.0:
+        estimator.on_wheels(t, 0.0, 0.0)
+        estimator.on_imu(t, np.zeros(3), np.array([0.0, 0.0, 9.80665]), turned)
+        t += 0.1
+    assert estimator.counters["attitude_gated"] > 0 and estimator.counters["attitude_restarts"] == 1
+    yaw1 = math.degrees(yaw_of(estimator.filter.x[Q]))
+    assert abs((yaw1 - yaw0 + 180) % 360 - 180) == pytest.approx(90.0, abs=5.0)
 
 
 @settings(max_examples=60, deadline=None)
