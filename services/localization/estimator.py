@@ -70,6 +70,12 @@ class Estimate:
         return 0.5 * (cov + cov.T)
 
 
+MAX_HDOP = 99.99
+"""The largest HDOP a receiver reports (NMEA's field); a fix claiming more is refused as implausible."""
+MAX_VARIANCE_M2 = 1e8
+"""A receiver's own variance past (10 km)^2 is refused the same way: fused, it would wreck the covariance."""
+
+
 class Estimator:
     """Feeds one filter (EKF or UKF) from timestamped sensor inputs."""
 
@@ -238,6 +244,11 @@ class Estimator:
         values = [t_s, east_m, north_m, up_m, hdop]
         if not all(math.isfinite(v) for v in values) or (velocity is not None and not np.all(np.isfinite(velocity))):
             self.counters["non_finite"] += 1
+            return False
+        if not 0.0 <= hdop <= MAX_HDOP or (
+            variance_m2 is not None and not np.all(np.abs(variance_m2) <= MAX_VARIANCE_M2)
+        ):
+            self.counters["gps_implausible"] += 1  # a receiver says 99.99 at worst; past that the numbers are noise
             return False
         if self.t_s is not None and t_s < self.t_s - self.table.max_gps_delay_s:
             self.counters["gps_stale"] += 1

@@ -206,6 +206,10 @@ def test_bad_inputs_are_dropped_and_counted_and_the_estimate_stays_sane() -> Non
     assert estimator.counters["out_of_order"] == 1
     assert not estimator.on_gps(0.2, 1.0, 2.0, 0.0, 1.0, None), "a fix older than max_gps_delay_s"
     assert estimator.counters["gps_stale"] == 1
+    # a fix whose HDOP (or variance) no receiver reports: fused, its huge noise wrecked the covariance
+    assert not estimator.on_gps(1.0, 1.0, 2.0, 0.0, 5.4e16, None)
+    assert not estimator.on_gps(1.0, 1.0, 2.0, 0.0, 1.0, None, np.array([1e9, 1.0, 1.0]))
+    assert estimator.counters["gps_implausible"] == 2
     estimate = estimator.estimate()
     assert estimate is not None and np.all(np.isfinite(estimate.x))
     np.linalg.cholesky(estimate.P)
