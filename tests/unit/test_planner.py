@@ -65,7 +65,8 @@ def wall_with_gap() -> CostMap:
 def test_planning_goes_through_the_gap(planner) -> None:
     costmap = wall_with_gap()
     start, goal = (10.0, 40.0), (40.0, 40.0)
-    result = plan(costmap, start, goal, planner=planner, time_limit_s=2.0, seed=5)  # 2 s: RRT* refines for all of it; 1 s fell short on a loaded machine
+    # 2 s: RRT* refines for all of it; 1 s fell short of the optimum on a loaded machine
+    result = plan(costmap, start, goal, planner=planner, time_limit_s=2.0, seed=5)
     assert result.waypoints[0] == start and result.waypoints[-1] == goal
     assert all(costmap.segment_free(a, b) for a, b in zip(result.waypoints, result.waypoints[1:], strict=False))
     assert any(7.5 < y < 12.5 and 23.0 < x < 27.0 for x, y in result.waypoints), "a waypoint in the gap"
