@@ -6,7 +6,7 @@ import json
 
 import zenoh
 
-from services.common.settings import KEEP_ALIVE_PER_LEASE, ZenohMode, ZenohSettings
+from services.common.settings import KEEP_ALIVE_PER_LEASE, ROUTER_BLOCK_S, ZenohMode, ZenohSettings
 
 BLOCK_WAIT = "transport/link/tx/queue/congestion_control/block/wait_before_close"
 """Microseconds a blocking put waits for room in a peer's queue before Zenoh closes the link to it."""
@@ -29,11 +29,15 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
         "listen": ("listen/endpoints", settings.listen),
         "multicast_scouting": ("scouting/multicast/enabled", settings.multicast_scouting),
         "lease_s": ("transport/link/tx/lease", round(settings.lease_s * 1000)),
-        "block_s": (BLOCK_WAIT, round(settings.block_s * 1e6)),
     }
     for name, (path, value) in fields.items():
         if name in chosen:
             config.insert_json5(path, json.dumps(value))
+    block_s = settings.block_s
+    if block_s is None and settings.mode is ZenohMode.ROUTER and "mode" in chosen:
+        block_s = ROUTER_BLOCK_S  # a router forwards for everyone: one dead peer must not hold it long
+    if block_s is not None:
+        config.insert_json5(BLOCK_WAIT, json.dumps(round(block_s * 1e6)))
     if "lease_s" in chosen:
         config.insert_json5("transport/link/tx/keep_alive", json.dumps(KEEP_ALIVE_PER_LEASE))
     if settings.downsampling_hz:

@@ -58,8 +58,9 @@ class Section(BaseModel):
 LEASE_S = 3.0
 """The transport lease of every Magellan session, s (the deploy/zenoh files say the same)."""
 KEEP_ALIVE_PER_LEASE = 4
-BLOCK_S = 1.0
-"""How long a lossless message may wait for a peer's queue, s (the deploy/zenoh files say the same)."""
+ROUTER_BLOCK_S = 1.0
+"""How long a lossless message may wait for a peer's queue on a router, s (the robot-router files say the same);
+other sessions keep Zenoh's 5 s."""
 
 
 class ZenohSettings(Section):
@@ -85,14 +86,14 @@ class ZenohSettings(Section):
         "times per lease. A receiver that stalls longer than this under a lossless stream is cut too: no callback "
         "may block Zenoh's thread that long (docs/reliability.md). Zenoh's own default is 10 s.",
     )
-    block_s: float = Field(
-        default=BLOCK_S,
+    block_s: float | None = Field(
+        default=None,
         gt=0.0,
         le=60.0,
         description="How long a lossless message waits for a peer that does not take it before the link to that "
-        "peer is closed (its liveliness then goes: a safe stop, and a resume when it is back). Shorter than the "
-        "lease, so a dead laptop cannot hold a router's forwarding, and the robot's e-stop with it, for longer. "
-        "Zenoh's own default is 5 s.",
+        "peer is closed (its liveliness then goes: a safe stop, and a resume when it is back). Default: 1 s on a "
+        "router, so a dead laptop cannot hold the router's forwarding, and the robot's e-stop with it, for "
+        "longer; Zenoh's own 5 s elsewhere, so a publisher rides out a subscriber slow for a moment.",
     )
     downsampling_hz: dict[str, float] = Field(
         default_factory=dict,

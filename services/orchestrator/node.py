@@ -23,7 +23,7 @@ import zenoh
 
 from schemas import keys
 from schemas.catalog import CONDITIONS, MachineState, MachineStatus, OrchestratorFailure, Params, Resume
-from schemas.messages import Buttons, ConditionEvent, EStop, FsmState, FsmTransition
+from schemas.messages import Buttons, ConditionEvent, EStop, FsmState, FsmTransition, Health
 from services.common.client import ServiceClient
 from services.common.errors import ActionError, ActionFailed, ActionUnavailable, StartupError
 from services.common.kinematics import seconds
@@ -116,10 +116,13 @@ class Orchestrator:
         if resume:  # every module the file uses is back (restarted, or its link is): carry on
             self.events.put(("auto_resume", service))
 
-    def on_health(self, service: str) -> None:
+    def on_health(self, message: Health) -> None:
         """A module's heartbeat: one silent for ``silence_s`` is lost, and back with its next one. The token
         says the same when Zenoh delivers its end; through a router that can come 10 s late (the link to a
         laptop cut), and the heartbeat does not wait for it."""
+        service = message.service
+        if service not in self.spec.services:
+            return
         now = time.monotonic()
         with self.lock:
             self.heard[service] = now
@@ -353,13 +356,6 @@ def _forward(orchestrator: Orchestrator, service: str) -> Callable[[ConditionEve
     return on_event
 
 
-def _heartbeat(orchestrator: Orchestrator, service: str) -> Callable[[Any], None]:
-    def on_health(_message: Any) -> None:
-        orchestrator.on_health(service)
-
-    return on_health
-
-
 def wait_for_modules(node: Node, spec: FsmSpec, timeout_s: float) -> list[Any]:
     """Registries of every module the file uses, once all are alive; ``NotReady`` after ``timeout_s``."""
     client = ServiceClient(node.session, robot=node.robot, caller=NAME)
@@ -396,8 +392,7 @@ def build(node: Node, settings: OrchestratorSettings) -> None:
         node.subscribe(keys.CONDITION, _forward(orchestrator, service), service=service)
     orchestrator.alive |= set(spec.services)
     node.watch(keys.ALIVE, orchestrator.on_liveliness)
-    for service in sorted(spec.services):
-        node.subscribe(keys.HEALTH, _heartbeat(orchestrator, service), service=service, immediate=True)
+    node.subscribe(keys.HEALTH, orchestrator.on_health, immediate=True)
     node.worker(orchestrator.watch_health, name="heartbeats")
     node.every(1.0, lambda _now: orchestrator.publish_state(), name="state")
     node.every(table.tick_period_s, orchestrator.tick, name="tick")

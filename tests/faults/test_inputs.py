@@ -77,6 +77,8 @@ def payloads(spec: keys.KeySpec, rng: random.Random) -> dict[str, list[bytes]]:
     example = example_json(spec)
     other = Health.model_validate({"header": {"stamp_ns": 1}, "service": "motion", "status": "ok",
                                    "uptime_s": 1.0}).model_dump_json().encode()  # fmt: skip
+    if spec.model is Health:  # the health key's other schema is any other (the orchestrator follows health)
+        other = json.dumps({"header": {"stamp_ns": 1}, "start": True, "stop": False}).encode()
     stamp = example["header"]["stamp_ns"]
     backwards = []
     for i in range(PER_CLASS):

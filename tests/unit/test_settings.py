@@ -11,9 +11,9 @@ from pydantic import Field
 from services.common.service import add_common_flags, overrides_from
 from services.common.session import BLOCK_WAIT, zenoh_config
 from services.common.settings import (
-    BLOCK_S,
     KEEP_ALIVE_PER_LEASE,
     LEASE_S,
+    ROUTER_BLOCK_S,
     CommonSettings,
     Section,
     SettingsError,
@@ -158,20 +158,23 @@ def test_zenoh_config_carries_the_settings(tmp_path) -> None:
 
 
 def test_every_session_holds_the_same_lease() -> None:
-    """A link silent LEASE_S is gone and a peer that takes no lossless message for BLOCK_S is cut, on every
-    session: the typed default and every deploy/zenoh file agree (the lease is negotiated per link, so a file
+    """A link silent LEASE_S is gone on every session, and a router cuts a peer that takes no lossless message
+    for ROUTER_BLOCK_S: the typed default and every deploy/zenoh file agree (the lease is negotiated per link, so a file
     with Zenoh's 10 s would hide a lost laptop for 10 s)."""
     plain = zenoh_config(load_settings(CommonSettings, environ={}, overrides={}).zenoh)
     assert plain.get_json("transport/link/tx/lease") == str(round(LEASE_S * 1000))
     assert plain.get_json("transport/link/tx/keep_alive") == str(KEEP_ALIVE_PER_LEASE)
-    assert plain.get_json(BLOCK_WAIT) == str(round(BLOCK_S * 1e6))
+    assert plain.get_json(BLOCK_WAIT) == "5000000"  # Zenoh's 5 s off a router
+    router = zenoh_config(load_settings(CommonSettings, environ={}, overrides={"zenoh": {"mode": "router"}}).zenoh)
+    assert router.get_json(BLOCK_WAIT) == str(round(ROUTER_BLOCK_S * 1e6))
     files = sorted((ROOT / "deploy" / "zenoh").glob("*.json5"))
     assert len(files) >= 9
     for path in files:
         config = zenoh.Config.from_file(str(path))
         assert config.get_json("transport/link/tx/lease") == str(round(LEASE_S * 1000)), path
         assert config.get_json("transport/link/tx/keep_alive") == str(KEEP_ALIVE_PER_LEASE), path
-        assert config.get_json(BLOCK_WAIT) == str(round(BLOCK_S * 1e6)), path
+        expected = round(ROUTER_BLOCK_S * 1e6) if "router" in path.name else 5000000
+        assert config.get_json(BLOCK_WAIT) == str(expected), path
     shorter = load_settings(CommonSettings, environ={}, overrides={"zenoh": {"lease_s": 1.5}})
     assert zenoh_config(shorter.zenoh).get_json("transport/link/tx/lease") == "1500"
     with pytest.raises(SettingsError, match="lease_s"):
