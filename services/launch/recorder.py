@@ -124,6 +124,8 @@ class Recorder:
     def _split(self) -> None:
         """Finish this file and go on in the next one."""
         self.writer.finish()  # type: ignore[no-untyped-call]
+        self.stream.flush()
+        os.fsync(self.stream.fileno())
         self.stream.close()
         path = self.path.with_name(f"{self.path.stem}.{len(self.files):03d}{self.path.suffix}")
         self.files.append(path)
@@ -159,12 +161,12 @@ class Recorder:
                 continue
             try:
                 self._record(key, spec, payload, attachment, received_ns, sequence)
-                if time.monotonic() - self.synced_at >= self.fsync_period_s:
+                if self.stream.tell() >= self.split_bytes:  # checked each message: a file ends within a chunk of it
+                    self._split()
+                elif time.monotonic() - self.synced_at >= self.fsync_period_s:
                     self.writer.flush()  # type: ignore[no-untyped-call]
                     os.fsync(self.stream.fileno())
                     self.synced_at = time.monotonic()
-                    if self.stream.tell() >= self.split_bytes:
-                        self._split()
             except (ValueError, KeyError, TypeError):
                 self.dropped += 1
             except OSError as error:  # the disk is full, or the file went away: say so, stop writing, carry on
