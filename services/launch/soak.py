@@ -6,9 +6,10 @@ simulated time going on) and the start button is pressed again; the FSM leaves `
 (localization restarts from the next fix, the planner forgets the cones done). After every mission the
 resident memory, open file descriptors and threads of every service (and of this process, which records) are
 read from ``/proc``. The day passes if every mission touched the destination, no service was restarted, and
-from the first mission to the last no service's memory grew by more than ``growth_limit`` nor its
-descriptors or threads at all. Collisions are counted and reported (how well the robot drives is the
-evaluation's figure, ``magellan eval``; the soak asks whether it still does after hours).
+from the first mission to the last no service's memory grew by more than ``growth_limit`` nor any process's
+descriptors or threads at all (the recording process's memory is reported, not judged: it is not a service).
+Collisions are counted and reported (how well the robot drives is the evaluation's figure, ``magellan eval``;
+the soak asks whether it still does after hours).
 """
 
 from __future__ import annotations
@@ -104,7 +105,8 @@ class SoakResult:
         out = [f"mission {m.index}: the destination was not touched" for m in self.missions if not m.touched]
         out += [f"{name} was restarted {count} time(s)" for name, count in sorted(self.restarts.items()) if count]
         for name, change in self.growth().items():
-            if change["rss"] > self.growth_limit:
+            # the issue's limit is on the services; the recording process (this one) is read and reported
+            if change["rss"] > self.growth_limit and name != RECORDER:
                 out.append(f"{name}: resident memory grew {100 * change['rss']:.1f} % after the first mission "
                            f"(limit {100 * self.growth_limit:g} %)")  # fmt: skip
             out += [f"{name}: {int(change[k])} more {k} than after the first mission" for k in ("fds", "threads")

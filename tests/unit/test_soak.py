@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from services.launch.soak import Mission, SoakResult, Usage, draw, usage
+from services.launch.soak import RECORDER, Mission, SoakResult, Usage, draw, usage
 
 
 def mission(index: int, *, rss: int = 100_000, fds: int = 40, threads: int = 20, touched: bool = True) -> Mission:
@@ -41,6 +41,15 @@ def test_growth_is_measured_from_the_first_mission_and_a_restart_fails_the_day()
                         restarts={"vision": 1})  # fmt: skip
     assert result.failures() == ["vision was restarted 1 time(s)"]
     assert result.growth()["planner"]["rss"] == pytest.approx(0.049)
+
+
+def test_the_recording_process_memory_is_reported_not_judged() -> None:
+    result = SoakResult(missions=[mission(1), mission(2)])
+    result.missions[0].usage[RECORDER] = Usage(100_000, 50, 20)
+    result.missions[1].usage[RECORDER] = Usage(106_000, 50, 20)
+    assert result.failures() == [] and result.growth()[RECORDER]["rss"] == pytest.approx(0.06)
+    result.missions[1].usage[RECORDER] = Usage(106_000, 51, 20)
+    assert result.failures() == ["recorder: 1 more fds than after the first mission"]
 
 
 def test_a_single_mission_has_no_growth_and_the_day_is_drawn(tmp_path: Path) -> None:
