@@ -52,11 +52,12 @@ PR_SET_PDEATHSIG = 1
 
 
 def _die_with_launcher() -> None:
-    """In the child, before the exec: SIGTERM when the launcher dies, however it dies (kill -9 too), so no
-    service outlives it holding the meeting point or the motors (Linux prctl; nothing elsewhere). SIGTERM
-    stops a service cleanly: its token released, its motors' stream ended."""
+    """In the child, before the exec: SIGKILL when the launcher dies, however it dies (kill -9 too), so no
+    service outlives it holding the meeting point or the motors (Linux prctl; nothing elsewhere). Not SIGTERM:
+    a clean stop may wait on the dead launcher's session (seen in CI: one service alive 10 s on); the
+    executive's watchdog holds the motors when the commands stop."""
     if sys.platform.startswith("linux"):
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
 
 
 def free_port() -> int:
