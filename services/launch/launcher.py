@@ -217,16 +217,16 @@ class Launcher:
             if limit is None or running.process.poll() is not None or self.stopping or last < running.started_at:
                 continue  # a process is watched from its own first health message on (not its predecessor's)
             silent = now - last
-            if silent > limit / 2 and name not in self._late_now:
-                self._late_now.add(name)  # said once per silence: slow, not hung (yet)
-                line = f"health {silent:.1f} s late (the watchdog waits {limit:g} s): slow but alive so far"
-                log.warning("%s: %s", name, line)
-                if self.echo:
-                    self.echo(name, self.colours[name], line)
-            elif silent <= limit / 2 and name in self._late_now:
+            if silent <= limit / 2:
                 self._late_now.discard(name)
-            if limit / 2 < silent <= limit:
+            elif silent <= limit:  # slow, not hung (yet): said once per silence, the longest kept
                 self.late_health[name] = max(self.late_health.get(name, 0.0), silent)
+                if name not in self._late_now:
+                    self._late_now.add(name)
+                    line = f"health {silent:.1f} s late (the watchdog waits {limit:g} s): slow but alive so far"
+                    log.warning("%s: %s", name, line)
+                    if self.echo:
+                        self.echo(name, self.colours[name], line)
             if silent > limit:
                 if self.echo:
                     self.echo(name, self.colours[name], f"no health for {now - last:.1f} s: killing it (watchdog)")
@@ -277,6 +277,10 @@ class Launcher:
         """Kill what hung, restart what exited (call periodically)."""
         self._watchdog()
         self._check_exits()
+
+    def restarts(self) -> dict[str, int]:
+        """How often each service was restarted."""
+        return {name: running.restarts for name, running in self.running.items()}
 
     def cpu_seconds(self) -> dict[str, float]:
         """CPU time (user + system) each running service has used so far (Linux ``/proc``; empty elsewhere)."""

@@ -80,7 +80,15 @@ class RunResult:
         return dict(self.__dict__)
 
 
-def _watch(session: zenoh.Session, robot: str, progress: RunProgress) -> list[Any]:
+def referee(launcher: Launcher, timeout_s: float = 10.0) -> RefereeReport:
+    """The referee's report now, from the simulator's ``status`` action."""
+    status = launcher.client.run(catalog.action("simulator", "status"), SimStatus, timeout_s=timeout_s)
+    return RefereeReport.model_validate({**status.referee, "header": {"stamp_ns": 0}})
+
+
+def watch(session: zenoh.Session, robot: str, progress: RunProgress) -> list[Any]:
+    """Follow the FSM's state and the referee into ``progress``; the subscribers (undeclare them after)."""
+
     def on_state(sample: zenoh.Sample) -> None:
         try:
             state = decode(sample.payload.to_bytes(), FsmState)
@@ -142,7 +150,7 @@ def run(  # noqa: PLR0915  # the run from start to report, in the order it happe
     if with_bridge:
         variables["bridge_port"] = str(bridge_port)
     started = time.monotonic()
-    options: dict[str, Any] = {"listen": listen, "exclude": () if with_bridge else _bridge(spec),
+    options: dict[str, Any] = {"listen": listen, "exclude": () if with_bridge else bridge_of(spec),
                                **(launcher_options or {})}  # fmt: skip
     launcher = Launcher(spec, variables, run_dir, robot=robot, echo=echo, **options)
     progress = RunProgress()
@@ -151,11 +159,10 @@ def run(  # noqa: PLR0915  # the run from start to report, in the order it happe
     reason = "the mission finished"
     final: RefereeReport | None = None
     cpu: dict[str, float] = {}
-    supervised: tuple[dict[str, int], list[str], dict[str, float]] = ({}, [], {})
     try:
         recorder = Recorder(launcher.session, run_dir / "run.mcap", robot=robot,
                             clock=log_clock or ("sim" if _follows_sim_clock(spec) else "wall"))  # fmt: skip
-        subscribers = _watch(launcher.session, robot, progress)
+        subscribers = watch(launcher.session, robot, progress)
         launcher.start(timeout_s=min(120.0, timeout_s))
         deadline = started + timeout_s
         while progress.state == "-" and time.monotonic() < deadline:
@@ -180,11 +187,8 @@ def run(  # noqa: PLR0915  # the run from start to report, in the order it happe
                 reason = f"the wall-clock timeout ({timeout_s:g} s) passed"
                 break
             time.sleep(0.2)
-        status = launcher.client.run(catalog.action("simulator", "status"), SimStatus, timeout_s=5.0)
-        final = RefereeReport.model_validate({**status.referee, "header": {"stamp_ns": 0}})
+        final = referee(launcher)
         cpu = launcher.cpu_seconds()
-        supervised = ({name: r.restarts for name, r in launcher.running.items()},
-                      [name for name, _at in launcher.watchdog_kills], dict(launcher.late_health))  # fmt: skip
     finally:
         for subscriber in subscribers:
             subscriber.undeclare()
@@ -213,9 +217,9 @@ def run(  # noqa: PLR0915  # the run from start to report, in the order it happe
         cpu_s=cpu,
         messages_missing=recorder.missing(),
         recording_error=recorder.error,
-        restarts=supervised[0],
-        watchdog_kills=supervised[1],
-        late_health=supervised[2],
+        restarts=launcher.restarts(),
+        watchdog_kills=[name for name, _at in launcher.watchdog_kills],
+        late_health=dict(launcher.late_health),
     )
 
 
@@ -224,7 +228,7 @@ def _follows_sim_clock(profile: Profile) -> bool:
     return any(" ".join(s.args[i : i + 2]) == "--clock sim" for s in profile.services for i in range(len(s.args)))
 
 
-def _bridge(profile: Profile) -> tuple[str, ...]:
+def bridge_of(profile: Profile) -> tuple[str, ...]:
     """The bridge, if the profile has one (what a run without a viewer leaves out)."""
     return tuple(s.name for s in profile.services if s.name == "bridge")
 

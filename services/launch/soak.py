@@ -22,14 +22,11 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from schemas import catalog
-from schemas.catalog import SimStatus
-from schemas.messages import RefereeReport
 from services.common.geomap import load_course
 from services.launch.launcher import Launcher
 from services.launch.profile import Profile, load_profile
 from services.launch.recorder import Recorder
-from services.launch.simrun import RunProgress, _bridge, _watch
+from services.launch.simrun import RunProgress, bridge_of, referee, watch
 
 GROWTH_LIMIT = 0.05
 """Resident memory may grow by this fraction of its value after the first mission (the issue's 5 %)."""
@@ -132,7 +129,6 @@ def soak(  # noqa: PLR0915  # the day from first start to the last reading, in t
     split_mb: float = 256.0,
     profile: str | Profile = "sim",
     on_mission: Callable[[Mission], None] | None = None,
-    on_progress: Callable[[RunProgress, int], None] | None = None,
 ) -> SoakResult:
     """Run missions until ``missions`` are done or ``hours`` of wall time have passed (the mission under way is
     finished); the result. Each mission must finish within the course's time limit in simulated time."""
@@ -142,27 +138,23 @@ def soak(  # noqa: PLR0915  # the day from first start to the last reading, in t
     spec, _path = load_profile(profile) if not isinstance(profile, Profile) else (profile, None)
     run_dir.mkdir(parents=True, exist_ok=True)
     variables = {"course": str(course.resolve()), "speed": f"{speed:g}", "seed": str(seed), "lockstep": "true"}
-    launcher = Launcher(spec, variables, run_dir, exclude=_bridge(spec))
+    launcher = Launcher(spec, variables, run_dir, exclude=bridge_of(spec))
     progress = RunProgress()
     result = SoakResult()
     started = time.monotonic()
     end_at = started + hours * 3600.0 if hours is not None else float("inf")
     recorder = Recorder(launcher.session, run_dir / "run.mcap", clock="sim", split_bytes=max(1, int(split_mb * 1e6)))
-    subscribers = _watch(launcher.session, launcher.robot, progress)
+    subscribers = watch(launcher.session, launcher.robot, progress)
 
-    def referee() -> RefereeReport:
-        status = launcher.client.run(catalog.action("simulator", "status"), SimStatus, timeout_s=10.0)
-        return RefereeReport.model_validate({**status.referee, "header": {"stamp_ns": 0}})
-
-    finishes_seen = [0]
+    finishes = 0
 
     def count_finishes() -> int:
         """Entries into ``finish`` so far (the transitions are counted as they come, not kept: a day has many)."""
+        nonlocal finishes
         with progress.lock:
-            new = sum(1 for _t, state in progress.states if state == "finish")
-            finishes_seen[0] += new
+            finishes += sum(1 for _t, state in progress.states if state == "finish")
             progress.states.clear()
-        return finishes_seen[0]
+        return finishes
 
     try:
         launcher.start(timeout_s=120.0)
@@ -177,8 +169,6 @@ def soak(  # noqa: PLR0915  # the day from first start to the last reading, in t
                 launcher.client.call("simulator", "press", {"button": "start"}, timeout_s=15.0)
             while True:
                 launcher.supervise()
-                if on_progress:
-                    on_progress(progress, index)
                 if count_finishes() >= index:
                     break
                 with progress.lock:
@@ -186,7 +176,7 @@ def soak(  # noqa: PLR0915  # the day from first start to the last reading, in t
                 if sim_t - mission_start_s > course_model.time_limit_s + 5.0:
                     break  # the referee will say the destination was not touched
                 time.sleep(0.2)
-            report = referee()
+            report = referee(launcher)
             readings = {name: usage(r.process.pid) for name, r in launcher.running.items()}
             readings[RECORDER] = usage(os.getpid())
             done = Mission(index, report.destination_touched, report.collisions, report.elapsed_s, report.score_s,
@@ -197,7 +187,7 @@ def soak(  # noqa: PLR0915  # the day from first start to the last reading, in t
                 on_mission(done)
             if not done.touched:
                 break  # the day is lost; what comes after would measure a stuck robot
-        result.restarts = {name: r.restarts for name, r in launcher.running.items()}
+        result.restarts = launcher.restarts()
     finally:
         for subscriber in subscribers:
             subscriber.undeclare()

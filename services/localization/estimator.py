@@ -302,25 +302,23 @@ class Estimator:
         self.counters["starts"] += 1
         return True
 
-    def _restart_attitude(self, attitude: Array) -> None:
-        """Take the measured attitude as the state's, with the initial uncertainty and no correlation left."""
+    def _restart(self, index: slice, value: Array, covariance: Array) -> None:
+        """Take a measured block of the state (the attitude, the position) as the state's, with the given
+        covariance and no correlation with the rest left."""
         assert self.filter is not None
         x, P = self.filter.x.copy(), self.filter.P.copy()
-        x[Q] = attitude
-        P[Q, :] = 0.0
-        P[:, Q] = 0.0
-        P[Q, Q] = np.eye(4) * (0.5 * self.noise.initial_attitude_rad) ** 2
+        x[index] = value
+        P[index, :] = 0.0
+        P[:, index] = 0.0
+        P[index, index] = covariance
         self.filter = make_filter(self.filter.kind, x, P, self.geometry)
+
+    def _restart_attitude(self, attitude: Array) -> None:
+        self._restart(Q, attitude, np.eye(4) * (0.5 * self.noise.initial_attitude_rad) ** 2)
         self.attitude_refused_since = None
 
     def _restart_position(self, position: Array, noise: Array) -> None:
-        assert self.filter is not None
-        x, P = self.filter.x.copy(), self.filter.P.copy()
-        x[R] = position
-        P[R, :] = 0.0
-        P[:, R] = 0.0
-        P[R, R] = np.diag(np.maximum(noise, self.noise.initial_position_m**2))
-        self.filter = make_filter(self.filter.kind, x, P, self.geometry)
+        self._restart(R, position, np.diag(np.maximum(noise, self.noise.initial_position_m**2)))
         self.last_gps_accepted_s = self.t_s
         self.gps_refused_since = None
 

@@ -119,14 +119,6 @@ def distance_to_segment(p: Point, a: Point, b: Point) -> float:
     return math.hypot(p[0] - a[0] - t * dx, p[1] - a[1] - t * dy)
 
 
-def _to_segment(p: Point, a: Point, b: Point) -> float:
-    """Distance from ``p`` to the segment ``a``-``b``."""
-    ax, ay, bx, by = a[0], a[1], b[0], b[1]
-    length2 = (bx - ax) ** 2 + (by - ay) ** 2
-    t = 0.0 if length2 == 0.0 else max(0.0, min(1.0, ((p[0] - ax) * (bx - ax) + (p[1] - ay) * (by - ay)) / length2))
-    return math.dist(p, (ax + t * (bx - ax), ay + t * (by - ay)))
-
-
 def _short_of_the_end(points: list[Point], standoff_m: float) -> list[Point]:
     """The route cut ``standoff_m`` (along its length) before its end; a route shorter than that shrinks to its
     start, so it is done at once and the approach, not the route, covers the last metres."""
@@ -319,7 +311,7 @@ class MotionCore:
         back to its first waypoint, into what it has just avoided (seen in the soak: 30 m detours, and walls)."""
         here = (pose[0], pose[1])
         nearest = min(range(1, len(self.waypoints)),
-                      key=lambda i: _to_segment(here, self.waypoints[i - 1], self.waypoints[i]))  # fmt: skip
+                      key=lambda i: distance_to_segment(here, self.waypoints[i - 1], self.waypoints[i]))  # fmt: skip
         self.next_index = nearest
         self._begin_segment(here, self.waypoints[nearest])
 
