@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from schemas.messages import EstimateStatus, FilterKind
+from schemas.messages import MAX_WHEEL_SPEED_RPS, EstimateStatus, FilterKind
 from schemas.robot import Drive
 from services.localization.filters import Filter, make_filter
 from services.localization.model import DIM, GRAVITY_MPS2, Array, Q, R, V, euler_jacobian, triad
@@ -182,6 +182,9 @@ class Estimator:
         """Wheel speeds (Eq. 4b's phi); True if used."""
         if not (math.isfinite(left_rps) and math.isfinite(right_rps)):
             self.counters["non_finite"] += 1
+            return False
+        if max(abs(left_rps), abs(right_rps)) > MAX_WHEEL_SPEED_RPS:
+            self.counters["wheels_implausible"] += 1  # the schema's own bound: faster is a corrupt reading
             return False
         if not self._accept_time(t_s):
             return False

@@ -210,6 +210,9 @@ def test_bad_inputs_are_dropped_and_counted_and_the_estimate_stays_sane() -> Non
     assert not estimator.on_gps(1.0, 1.0, 2.0, 0.0, 5.4e16, None)
     assert not estimator.on_gps(1.0, 1.0, 2.0, 0.0, 1.0, None, np.array([1e9, 1.0, 1.0]))
     assert estimator.counters["gps_implausible"] == 2
+    # nor a wheel speed past the schema's bound (8e10 rad/s made the velocity, then P, overflow)
+    assert not estimator.on_wheels(1.0, 0.0, 8.1e10)
+    assert estimator.counters["wheels_implausible"] == 1
     estimate = estimator.estimate()
     assert estimate is not None and np.all(np.isfinite(estimate.x))
     np.linalg.cholesky(estimate.P)
