@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
+import cv2
 import zenoh
 
 from schemas.files import FileError
@@ -26,6 +27,15 @@ from services.common.settings import CommonSettings, SettingsError, load_setting
 
 S = TypeVar("S", bound=CommonSettings)
 log = logging.getLogger(__name__)
+
+OPENCV_THREADS = 1
+"""OpenCV's worker threads per service: the stack's processes share the robot's cores, and one image per call
+is too little work to split (on 2 cores, a JPEG encode takes 0.46 ms on one thread, 0.70 ms on two)."""
+
+
+def share_the_cores() -> None:
+    """Run OpenCV on the calling thread (``OPENCV_THREADS``), as every service does."""
+    cv2.setNumThreads(OPENCV_THREADS)
 
 
 def add_common_flags(parser: argparse.ArgumentParser) -> None:
@@ -128,6 +138,7 @@ def service_main(
         print(f"{name}: {error}", file=sys.stderr)
         return 2
     configure_logging(name, settings.log.level)
+    share_the_cores()
     zenoh.init_log_from_env_or("error")
     try:
         node = Node(name, settings, interface=interface)

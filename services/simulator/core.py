@@ -17,8 +17,7 @@ pymunk moves the rover and reports contacts; the referee keeps score.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -42,9 +41,11 @@ from services.simulator.world import World
 BUTTON_HOLD_S = 0.5
 """A pressed button reads pressed for this long."""
 
+SCHEDULE_MAX_STEPS = 10_000
+"""The outputs due per step are tabulated over the rates' common cycle when it is at most this long."""
 
-@dataclass(frozen=True)
-class Output:
+
+class Output(NamedTuple):
     """One message due now: the key's spec and the model (camera: header model plus JPEG bytes)."""
 
     spec: KeySpec
@@ -105,6 +106,7 @@ class Simulation:
             if use_camera
             else None
         )
+        self._sonar_reach_m = max((math.hypot(m.x_m, m.y_m) for m in rover.sonar.mounts), default=0.0)
         rates = settings.rates
         self.every = {
             "clock": self._period(rates.clock_hz),
@@ -119,8 +121,21 @@ class Simulation:
             "gps": self._period(course.noise.gps_rate_hz),
         }
 
+        cycle = math.lcm(*self.every.values())
+        self._schedule: list[frozenset[str]] | None = (
+            [frozenset(name for name, every in self.every.items() if k % every == 0) for k in range(cycle)]
+            if cycle <= SCHEDULE_MAX_STEPS
+            else None
+        )
+
     def _period(self, rate_hz: float) -> int:
         return max(1, round(1.0 / (rate_hz * self.dt)))
+
+    def _due_now(self) -> frozenset[str]:
+        """The outputs due at this step: one table lookup per step when the rates' cycle is short."""
+        if self._schedule is not None:
+            return self._schedule[self.steps % len(self._schedule)]
+        return frozenset(name for name, every in self.every.items() if self.steps % every == 0)
 
     @property
     def t_s(self) -> float:
@@ -169,26 +184,30 @@ class Simulation:
         else:
             self.voltage = self.voltage_input
         left, right = self.voltage
-        x0, y0, _ = self.world.pose()
-        friction, slip = self.world.terrain_at(x0, y0)
-        for side, u in ((0, left), (1, right)):
-            plant = self.plants[side]
-            loaded = PlantParams(plant.h, plant.a * friction) if friction != 1.0 else plant
-            self.phi[side] = loaded.step(self.phi[side], u, dt)
-        self.encoders.integrate(self.phi[0], self.phi[1], dt)
+        world = self.world
+        x0, y0, _ = world.pose()
+        friction, slip = world.terrain_at(x0, y0)
+        plant_left, plant_right = self.plants
+        if friction != 1.0:
+            plant_left = PlantParams(plant_left.h, plant_left.a * friction)
+            plant_right = PlantParams(plant_right.h, plant_right.a * friction)
+        phi = self.phi
+        phi[0] = plant_left.step(phi[0], left, dt)
+        phi[1] = plant_right.step(phi[1], right, dt)
+        self.encoders.integrate(phi[0], phi[1], dt)
         drive = self.rover.drive
         v, omega = body_velocity(
-            self.phi[0] * (1 - slip),
-            self.phi[1] * (1 - slip),
+            phi[0] * (1 - slip),
+            phi[1] * (1 - slip),
             wheel_radius_m=drive.wheel_radius_m,
             half_track_m=drive.half_track_m,
         )  # Eq. 2
         accel = (v - self.v_mps) / dt
-        contacts = self.world.step(v, omega, dt)
-        x1, y1, yaw1 = self.world.pose()
-        vel = self.world.body.velocity
+        contacts = world.step(v, omega, dt)
+        x1, y1, yaw1 = world.pose()
+        vel = world.body.velocity
         self.v_mps = float(vel.x * math.cos(yaw1) + vel.y * math.sin(yaw1))
-        self.omega_rps = float(self.world.body.angular_velocity)
+        self.omega_rps = float(world.body.angular_velocity)
         self.t_ns += self.step_ns
         self.steps += 1
         self.referee.observe(
@@ -200,30 +219,29 @@ class Simulation:
         )
         return self._outputs(accel, (x1, y1, yaw1), (float(vel.x), float(vel.y)))
 
-    def _due(self, name: str) -> bool:
-        return self.steps % self.every[name] == 0
-
     def _outputs(self, accel: float, pose: tuple[float, float, float], vel: tuple[float, float]) -> list[Output]:
         t_ns, t_s = self.t_ns, self.t_s
         x, y, yaw = pose
         out: list[Output] = []
-        if self._due("gps"):
+        due = self._due_now()
+        if "gps" in due:
             self.gps.measure(t_s, t_ns, x, y, vel[0], vel[1], self.every["gps"] * self.dt)
-        out += [Output(keys.GPS, fix) for fix in self.gps.deliver(t_s)]
-        if self._due("imu"):
+        if self.gps.pending:
+            out += [Output(keys.GPS, fix) for fix in self.gps.deliver(t_s)]
+        if "imu" in due:
             out.append(Output(keys.IMU, self.imu.sample(t_ns, yaw, self.omega_rps, self.v_mps, accel)))
-        if self._due("wheels"):
+        if "wheels" in due:
             out.append(Output(keys.WHEELS, self.encoders.sample(t_ns, t_s)))
-        if self._due("sonar"):
+        if "sonar" in due:
             out.append(Output(keys.SONAR, self._sonar(t_ns, x, y, yaw)))
-        if self._due("bumper"):
+        if "bumper" in due:
             out.append(
                 Output(
                     keys.BUMPER,
                     Bumper(header=Header(stamp_ns=t_ns, frame_id="base_link"), pressed=self.world.bumper_pressed()),
                 )
             )
-        if self._due("buttons"):
+        if "buttons" in due:
             out.append(
                 Output(
                     keys.BUTTONS,
@@ -234,13 +252,13 @@ class Simulation:
                     ),
                 )
             )
-        if self.camera is not None and self._due("camera"):
+        if self.camera is not None and "camera" in due:
             out.append(Output(keys.CAMERA, self.camera.header(t_ns), self._frame(t_s, x, y, yaw)))
-        if self._due("truth"):
+        if "truth" in due:
             out.append(Output(keys.GROUND_TRUTH, self.ground_truth()))
-        if self._due("referee"):
+        if "referee" in due:
             out.append(Output(keys.REFEREE, self.referee.report(stamp_ns=t_ns, t_s=t_s)))
-        if self._due("clock"):
+        if "clock" in due:
             speed = self.settings.speed if self.settings.speed > 0 else 1000.0
             out.append(Output(keys.SIM_CLOCK, Clock(header=Header(stamp_ns=t_ns), sim_time_ns=t_ns, speed=speed)))
         return out
@@ -262,7 +280,11 @@ class Simulation:
         c, s = math.cos(yaw), math.sin(yaw)
         ranges = []
         spread = sonar.beam_width_rad / 3
+        clear = self.world.nothing_within(x, y, sonar.max_range_m + self._sonar_reach_m)
         for mount in sonar.mounts:
+            if clear:  # no echo within range: every ray would miss (and draw no noise)
+                ranges.append(sonar.max_range_m)
+                continue
             ox, oy = x + mount.x_m * c - mount.y_m * s, y + mount.x_m * s + mount.y_m * c
             heading = yaw + mount.yaw_rad
             distance = min(self.world.ray(ox, oy, heading + d, sonar.max_range_m) for d in (-spread, 0, spread))

@@ -114,33 +114,36 @@ class ImuModel:
     declination_rad: float
     rng: np.random.Generator
     gyro_bias_rps: float = field(init=False)
+    east_t: float = field(init=False)
+    north_t: float = field(init=False)
 
     def __post_init__(self) -> None:
         self.gyro_bias_rps = float(self.rng.normal(0.0, self.noise.gyro_bias_rps))
+        self.east_t = EARTH_FIELD_HORIZONTAL_T * math.sin(self.declination_rad)
+        self.north_t = EARTH_FIELD_HORIZONTAL_T * math.cos(self.declination_rad)
 
     def sample(self, stamp_ns: int, yaw: float, omega: float, v: float, accel: float) -> Imu:
         """IMU reading for the true yaw, yaw rate, forward speed and forward acceleration."""
-        n, rng = self.noise, self.rng
-        vibration = n.imu_vibration_mps2 * min(1.0, abs(v))
-        unit = rng.standard_normal(9).tolist()
-        sigma_a = n.accel_sigma_mps2 + vibration
-        ax, ay, az = (sigma_a * value for value in unit[0:3])
-        gx, gy, gz = (n.gyro_sigma_rps * value for value in unit[3:6])
-        mx, my, mz = (n.mag_sigma_t * value for value in unit[6:9])
-        east = EARTH_FIELD_HORIZONTAL_T * math.sin(self.declination_rad)
-        north = EARTH_FIELD_HORIZONTAL_T * math.cos(self.declination_rad)
+        n = self.noise
+        sigma_a = n.accel_sigma_mps2 + n.imu_vibration_mps2 * min(1.0, abs(v))
+        sigma_g, sigma_m = n.gyro_sigma_rps, n.mag_sigma_t
+        ax, ay, az, gx, gy, gz, mx, my, mz = self.rng.standard_normal(9).tolist()
+        east, north = self.east_t, self.north_t
+        c, s = math.cos(yaw), math.sin(yaw)
         return Imu(
             header=Header(stamp_ns=stamp_ns, frame_id=FRAME_BASE),
-            angular_velocity_rps=Vector3(x=float(gx), y=float(gy), z=omega + self.gyro_bias_rps + float(gz)),
-            linear_acceleration_mps2=Vector3(x=accel + float(ax), y=v * omega + float(ay), z=GRAVITY_MPS2 + float(az)),
-            magnetic_field_t=Vector3(
-                x=east * math.cos(yaw) + north * math.sin(yaw) + float(mx),
-                y=-east * math.sin(yaw) + north * math.cos(yaw) + float(my),
-                z=-EARTH_FIELD_DOWN_T + float(mz),
+            angular_velocity_rps=Vector3(x=sigma_g * gx, y=sigma_g * gy, z=omega + self.gyro_bias_rps + sigma_g * gz),
+            linear_acceleration_mps2=Vector3(
+                x=accel + sigma_a * ax, y=v * omega + sigma_a * ay, z=GRAVITY_MPS2 + sigma_a * az
             ),
-            gyro_variance_r2ps2=n.gyro_sigma_rps**2,
+            magnetic_field_t=Vector3(
+                x=east * c + north * s + sigma_m * mx,
+                y=-east * s + north * c + sigma_m * my,
+                z=-EARTH_FIELD_DOWN_T + sigma_m * mz,
+            ),
+            gyro_variance_r2ps2=sigma_g**2,
             accel_variance_m2ps4=(n.accel_sigma_mps2 + n.imu_vibration_mps2) ** 2,
-            mag_variance_t2=n.mag_sigma_t**2,
+            mag_variance_t2=sigma_m**2,
         )
 
 

@@ -241,6 +241,12 @@ class World:
         hit = self.space.segment_query_first((x, y), end, 0.0, self._robot_filter)
         return max_range_m if hit is None else float(hit.alpha * max_range_m)
 
+    def nothing_within(self, x: float, y: float, reach_m: float) -> bool:
+        """Whether no shape other than the rover's has its bounding box within ``reach_m`` of (x, y) on
+        either axis: every ray from there shorter than that misses (a cheap test before casting them)."""
+        box = pymunk.BB(x - reach_m, y - reach_m, x + reach_m, y + reach_m)
+        return not self.space.bb_query(box, self._robot_filter)
+
     def bumper_pressed(self) -> bool:
         """Whether anything overlaps the front contact bar."""
         return any(
@@ -251,7 +257,8 @@ class World:
 
     def step(self, v_mps: float, omega_rps: float, dt: float) -> Contacts:
         """Drive the rover at body speeds (v, omega) for ``dt`` s; what it touched."""
-        self.contacts = Contacts()
+        if self.contacts.cones or self.contacts.obstacles:
+            self.contacts = Contacts()  # the last step's, read by now; an empty one serves again
         self.now_s += dt
         angle = self.body.angle
         self.control.velocity = (v_mps * math.cos(angle), v_mps * math.sin(angle))

@@ -165,6 +165,26 @@ def test_sonar_sees_an_obstacle_ahead() -> None:
     assert sim.ground_truth().collisions == 0 or sim.referee.start_s is None
 
 
+def test_the_sonar_shortcut_in_the_open_reads_what_casting_every_ray_reads(monkeypatch) -> None:
+    """Scans skip their rays when nothing is within reach; a run with every ray cast is the same, noise and all."""
+    course = COURSES / "hidden_obstacle.toml"
+    fast, slow = make(course), make(course)
+    monkeypatch.setattr(slow.world, "nothing_within", lambda *_: False)
+    skipped, echoes = 0, 0
+    for _ in range(2000):  # 20 s towards the trailer 17 m ahead
+        fast.command(8.0, 8.0)
+        slow.command(8.0, 8.0)
+        a = [o.message.ranges_m for o in fast.step() if o.spec is keys.SONAR]
+        b = [o.message.ranges_m for o in slow.step() if o.spec is keys.SONAR]
+        assert a == b
+        echoes += any(r < fast.rover.sonar.max_range_m for scan in a for r in scan)
+        x, y, _ = fast.world.pose()
+        skipped += bool(a) and fast.world.nothing_within(x, y, fast.rover.sonar.max_range_m + 0.5)
+    assert skipped > 0, "the drive passes through open ground"
+    assert echoes > 0, "... and near walls or obstacles"
+    assert fast.world.pose() == slow.world.pose()
+
+
 def test_referee_scores_a_scripted_contact(tmp_path) -> None:
     sim = make()
     course = sim.course
