@@ -26,16 +26,18 @@ class DecodeError(ValueError):
 
 
 def encode(message: Model) -> bytes:
-    """The wire form of a model: compact JSON."""
-    return message.model_dump_json().encode()
+    """The wire form of a model: compact JSON bytes, straight from pydantic-core's serializer."""
+    return message.__pydantic_serializer__.to_json(message)
 
 
 def decode(payload: bytes, model: type[M]) -> M:
-    """Validate ``payload`` as ``model``; ``DecodeError`` says why not."""
+    """Validate ``payload`` as ``model`` (pydantic-core parses and validates the bytes in one pass);
+    ``DecodeError`` says why not."""
     if len(payload) > MAX_PAYLOAD_BYTES:
         raise DecodeError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
     try:
-        return model.model_validate_json(payload)
+        message: M = model.__pydantic_validator__.validate_json(payload)
+        return message
     except ValidationError as error:
         first = error.errors()[0]
         where = ".".join(str(part) for part in first["loc"]) or "(payload)"

@@ -88,43 +88,52 @@ class CameraFrame:
     jpeg: bytes
 
 
+def publisher_qos(spec: KeySpec) -> dict[str, Any]:
+    """The Zenoh publisher options of ``spec``'s key: its encoding; lossless keys block rather than drop;
+    urgent ones (setpoints, the e-stop) go at real-time priority and express, each message sent at once."""
+    return {
+        "encoding": _ZENOH_ENCODING[spec.encoding],
+        "congestion_control": zenoh.CongestionControl.BLOCK if spec.lossless else zenoh.CongestionControl.DROP,
+        "priority": zenoh.Priority.REAL_TIME if spec.urgent else zenoh.Priority.DATA,
+        "express": spec.urgent,
+    }
+
+
 class Publisher(Generic[M]):
     """Publishes one model type on one concrete key, stamping the header's sequence number."""
 
     def __init__(self, node: Node, spec: KeySpec, key: str) -> None:
         self.spec, self.key = spec, key
         self._node = node
-        self._pub = node.session.declare_publisher(
-            key,
-            encoding=_ZENOH_ENCODING[spec.encoding],
-            congestion_control=zenoh.CongestionControl.BLOCK if spec.lossless else zenoh.CongestionControl.DROP,
-            priority=zenoh.Priority.REAL_TIME if spec.urgent else zenoh.Priority.DATA,
-            express=spec.urgent,
-        )
+        self._pub = node.session.declare_publisher(key, **publisher_qos(spec))
         self._seq = itertools.count()  # next() is atomic under the GIL
+        # what every put reads, looked up once
+        self._model: type[Model] = spec.model or Model
+        self._jpeg = spec.encoding is Encoding.JPEG
+        self.counter = f"out.{spec.template}"
+        """The node's counter of the messages this publisher sent."""
 
     def _next_header(self, message: Model) -> None:
         if isinstance(message, Message):
             message.header.seq = next(self._seq)
 
     def put(self, message: M) -> None:
-        """Publish ``message`` (its header's ``seq`` is set here)."""
-        if self.spec.model is not None and not isinstance(message, self.spec.model):
-            raise TypeError(f"{self.key} carries {self.spec.model.__name__}, not {type(message).__name__}")
-        self._next_header(message)
-        if self.spec.encoding is Encoding.JPEG:
+        """Publish ``message`` (its header's ``seq`` is set here). The model is not validated again: the
+        service built it, and pydantic validated it then; the serializer writes its JSON bytes directly."""
+        if not isinstance(message, self._model):
+            raise TypeError(f"{self.key} carries {self._model.__name__}, not {type(message).__name__}")
+        if self._jpeg:
             raise TypeError(f"{self.key} carries JPEG frames: use put_frame")
+        self._next_header(message)
         self._pub.put(encode(message))
-        self._node.counters.add(f"out.{self.spec.template}")
         self._node.sent(self)
 
     def put_frame(self, header: M, jpeg: bytes) -> None:
         """Publish a JPEG payload with ``header`` in the attachment (camera keys)."""
-        if self.spec.encoding is not Encoding.JPEG:
+        if not self._jpeg:
             raise TypeError(f"{self.key} carries JSON: use put")
         self._next_header(header)
         self._pub.put(jpeg, attachment=encode(header))
-        self._node.counters.add(f"out.{self.spec.template}")
         self._node.sent(self)
 
     def undeclare(self) -> None:
@@ -350,6 +359,8 @@ class Node:
 
         counted = spec.template not in UNCOUNTED
 
+        jpeg = spec.encoding is Encoding.JPEG
+
         def on_sample(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
             deliver: Callable[[], None] | None = None
@@ -381,7 +392,7 @@ class Node:
             """The delivery of a sample (None if refused) and its order (None if it could not be read)."""
             self.counters.add(counter_in)
             try:
-                if spec.encoding is Encoding.JPEG:
+                if jpeg:
                     if sample.attachment is None:
                         raise DecodeError("camera frame without a header attachment")
                     message: Any = CameraFrame(decode(sample.attachment.to_bytes(), model), sample.payload.to_bytes())
@@ -440,8 +451,10 @@ class Node:
     # ------------------------------------------------------------------ lockstep (services/common/lockstep.py)
 
     def sent(self, publisher: Publisher[Any]) -> None:
-        """Count a message ``publisher`` sent (what lockstep peers wait for)."""
-        if publisher.spec.template in UNCOUNTED:
+        """Count a message ``publisher`` sent: in its ``out.`` counter and, unless its key is uncounted, in what
+        lockstep peers wait for."""
+        self.counters.add(publisher.counter)
+        if publisher.key in self._uncounted:
             return
         with self._sent_lock:
             self._sent[publisher.key] = self._sent.get(publisher.key, 0) + 1
