@@ -118,7 +118,10 @@ def sim(
     seed: Annotated[int, typer.Option(help="seed of every random draw in the simulator and planner")] = 1,
     speed: Annotated[
         float | None,
-        typer.Option(help="simulated seconds per wall second (0: as fast as it goes; default 0 in lockstep, else 6)"),
+        typer.Option(
+            help="simulated seconds per wall second (0: as fast as the services keep up, lockstep only; default 0 "
+            "in lockstep, else 6)"
+        ),
     ] = None,
     lockstep: Annotated[
         bool, typer.Option(help="the simulator waits for every service each step: the same seed, the same run")
@@ -171,18 +174,17 @@ def sim(
 
     try:
         stepped = lockstep and steps_in_lockstep(load_profile(profile)[0])  # not the emulated gateway's profile
-        pace = speed if speed is not None else (0.0 if stepped else 6.0)
+        pace = _pace(speed, stepped=stepped)
         result = run_sim(chosen, speed=pace, seed=seed, timeout_s=timeout, run_dir=directory, profile=profile,
                          echo=echo if verbose else None, on_progress=None if as_json else show,
                          lockstep=stepped, listen=listen, bridge_port=port)  # fmt: skip
-    except EndpointTaken as error:
-        status_line.stop()
-        errors.print(f"[red]{error}[/red]")
-        raise typer.Exit(2) from None
-    except FileError as error:
+    except (EndpointTaken, FileError) as error:
         status_line.stop()
         errors.print(str(error), markup=False, highlight=False)
         raise typer.Exit(2) from None
+    except typer.Exit:
+        status_line.stop()
+        raise
     except RuntimeError as error:
         status_line.stop()
         errors.print(f"[red]{error}[/red]")
@@ -193,6 +195,19 @@ def sim(
     else:
         _print_run(result)
     raise typer.Exit(0 if result.destination_touched else 1)
+
+
+def _pace(speed: float | None, *, stepped: bool) -> float:
+    """The simulator's pace: 0 (as fast as the services keep up) in lockstep unless capped, else 6x; 0 without
+    lockstep is refused (nothing would hold the simulator back to the services' pace)."""
+    pace = speed if speed is not None else (0.0 if stepped else 6.0)
+    if pace <= 0 and not stepped:
+        errors.print(
+            "[red]--speed 0 is as fast as the services keep up, which only lockstep knows: without it the "
+            "simulator would outrun them. Give a pace (--speed 6) or run in lockstep.[/red]"
+        )
+        raise typer.Exit(2)
+    return pace
 
 
 def _print_run(result: RunResult) -> None:

@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from schemas.export import SCHEMA_DIR
 from services import keytable
 from services.common.client import ServiceClient
@@ -45,6 +47,14 @@ def test_unknown_service_is_refused() -> None:
     done = magellan("run", "teleporter")
     assert done.returncode == 2
     assert "unknown service 'teleporter'" in done.stderr
+
+
+@pytest.mark.parametrize("flags", [("--no-lockstep",), ("--profile", "emulated")])
+def test_speed_zero_without_lockstep_is_refused(flags: tuple[str, ...]) -> None:
+    """Without lockstep nothing says how fast the services keep up: the simulator would outrun them."""
+    done = magellan("sim", "--speed", "0", "--no-bridge", *flags)
+    assert done.returncode == 2
+    assert "only lockstep knows" in done.stderr
 
 
 def test_services_lists_the_stack() -> None:
