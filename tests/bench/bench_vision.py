@@ -78,8 +78,18 @@ def camera_of_set(image: LabelledImage) -> PinholeCamera:
     return image.camera
 
 
+FRAME_PERIOD_S = 0.1
+"""The camera's 10 Hz."""
+
+TRACK_FRAMES = 5
+"""Frames a track has followed its cone before the timed search: its covariance near its steady state."""
+
+
 def roi_ms(detector: Detector, labelled: object) -> float:
-    """Median time of a search in the tracker's region of interest around each matched cone."""
+    """Median time of a search in the tracker's region of interest around each matched cone, as in operation:
+    the track started from the detector's own finding (not the labelled cone), corrected with it for
+    ``TRACK_FRAMES`` frames at the camera's rate, then predicted one frame ahead (the covariance the tracker
+    really has when it asks for the region, not a chosen one)."""
     times = []
     table = detector.table
     for image in labelled.images:  # type: ignore[attr-defined]
@@ -90,7 +100,10 @@ def roi_ms(detector: Detector, labelled: object) -> float:
                 continue
             tracker = Tracker(table.tracking, table.shape, RobotDescription().camera.forward_m)
             tracker.update(match, 0.0)
-            tracker.P[0, 0] = tracker.P[2, 2] = 0.1
+            for frame in range(1, TRACK_FRAMES + 1):
+                tracker.predict(FRAME_PERIOD_S, 0.0, 0.0)
+                tracker.update(match, frame * FRAME_PERIOD_S)
+            tracker.predict(FRAME_PERIOD_S, 0.0, 0.0)
             roi = tracker.roi(image.camera)
             if roi is not None:
                 start = time.perf_counter()
