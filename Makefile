@@ -22,6 +22,7 @@ bench: .venv/.magellan-lock
 	$(VENV)/python tests/bench/bench_vision.py $(ARGS)
 	$(VENV)/python tests/bench/bench_main.py $(ARGS)
 	$(VENV)/python tests/bench/bench_bridge.py $(ARGS)
+	$(VENV)/python tests/bench/bench_costs.py $(ARGS)
 
 # The standing evaluation: 100 generated courses, kinds in turn. Figures are reported on the reporting set
 # (seeds 1000-1099); tune on the tuning set (seeds 0-99, `make eval-tune`), never on the reporting set.
