@@ -99,6 +99,15 @@ def test_every_stream_comes_at_its_rate() -> None:
         assert counts[spec.template] == round(rate * 10.0), spec.template
 
 
+def test_the_outputs_due_each_step_come_from_the_rates_with_or_without_the_table() -> None:
+    sim, untabled = make(), make()
+    untabled._schedule = None  # a cycle too long to tabulate
+    for step in range(1200):
+        sim.steps = untabled.steps = step
+        expected = {name for name, every in sim.every.items() if step % every == 0}
+        assert sim._due_now() == untabled._due_now() == expected
+
+
 def test_gps_noise_outages_and_jumps() -> None:
     sim = make(
         gps_sigma_m=2.0,
