@@ -128,6 +128,8 @@ class TimerSet:
     errors: int = 0
     waiting_until_ns: int = -1
     """The deadline the thread sleeps towards; -1 while a callback runs (lockstep asks ``caught_up``)."""
+    on_wait: Callable[[], None] | None = None
+    """Called each time the thread goes back to sleeping towards the next deadline (caught up, maybe)."""
 
     def caught_up(self) -> bool:
         """Whether every timer due by the clock's present time has fired and its callback returned."""
@@ -147,6 +149,8 @@ class TimerSet:
         while not stop.is_set() and self.timers:
             due = min(self.timers, key=lambda t: t.next_ns)
             self.waiting_until_ns = due.next_ns
+            if self.on_wait is not None:
+                self.on_wait()
             if not self.clock.wait_until(due.next_ns, stop):
                 return
             self.waiting_until_ns = -1

@@ -55,7 +55,10 @@ SortKey = tuple[int, str, int]
 """(stamp ns, concrete key, sequence number): the order held messages are delivered in."""
 
 POLL_S = (0.00005, 0.0001, 0.0002, 0.0005, 0.001, 0.002)
-"""Back-off of the waits (the work a step waits for usually takes well under a millisecond)."""
+"""Back-off of the waits' polls (the work a step waits for usually takes well under a millisecond)."""
+
+SIGNALLED_POLL_S = (0.001, 0.002, 0.005)
+"""Back-off of a wait that a ``Signal`` wakes: its polls only catch a change nobody signalled."""
 
 
 def merge_counts(into: dict[str, int], other: dict[str, int]) -> None:
@@ -65,15 +68,46 @@ def merge_counts(into: dict[str, int], other: dict[str, int]) -> None:
             into[key] = count
 
 
-def wait_for(predicate: Callable[[], bool], *, timeout_s: float, stop: threading.Event) -> bool:
-    """Poll ``predicate`` with a short back-off until it holds (True), ``timeout_s`` passes or ``stop`` (False)."""
+class Signal:
+    """A count of changes a waiter can sleep on: whoever changes what a wait's predicate reads calls ``notify``,
+    and the waiter wakes at once instead of at its next poll."""
+
+    def __init__(self) -> None:
+        self._changed = threading.Condition(threading.Lock())
+        self.generation = 0
+
+    def notify(self) -> None:
+        """Something changed: wake every waiter."""
+        with self._changed:
+            self.generation += 1
+            self._changed.notify_all()
+
+    def wait_change(self, since: int, timeout_s: float) -> None:
+        """Sleep until a change after ``since`` (a ``generation`` read earlier) or ``timeout_s``."""
+        with self._changed:
+            self._changed.wait_for(lambda: self.generation != since, timeout=timeout_s)
+
+
+def wait_for(
+    predicate: Callable[[], bool], *, timeout_s: float, stop: threading.Event, signal: Signal | None = None
+) -> bool:
+    """Wait until ``predicate`` holds (True), ``timeout_s`` passes or ``stop`` (False): polled with a short
+    back-off, or, given the ``signal`` that whatever the predicate reads notifies, woken by it (and polled
+    seldom, ``SIGNALLED_POLL_S``, for what nobody signals)."""
+    since = signal.generation if signal is not None else 0
     if predicate():
         return True
     deadline = time.monotonic() + timeout_s
+    polls = POLL_S if signal is None else SIGNALLED_POLL_S
     for attempt in range(1_000_000_000):
         if stop.is_set() or time.monotonic() > deadline:
             return False
-        time.sleep(POLL_S[min(attempt, len(POLL_S) - 1)])
+        poll_s = polls[min(attempt, len(polls) - 1)]
+        if signal is None:
+            time.sleep(poll_s)
+        else:
+            signal.wait_change(since, poll_s)
+            since = signal.generation
         if predicate():
             return True
     return False  # pragma: no cover (bounded by the deadline)

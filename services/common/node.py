@@ -49,7 +49,7 @@ from services.common.codec import Counters, DecodeError, decode, encode
 from services.common.errors import ActionError
 from services.common.interface import EVERY_TOPIC, Interface
 from services.common.kinematics import NS_PER_S
-from services.common.lockstep import Inbox, KeyFilter, StepStats, merge_counts, settle, wait_for
+from services.common.lockstep import Inbox, KeyFilter, Signal, StepStats, merge_counts, settle, wait_for
 from services.common.session import open_session
 from services.common.settings import CommonSettings
 from services.common.systemd import Notifier
@@ -222,7 +222,9 @@ class Node:
         self._own_session = session is None
         self.session = session if session is not None else open_session(settings.zenoh)
         self.clock: TimeSource = SimClock() if settings.clock.source == "sim" else WallClock()
-        self.timers = TimerSet(self.clock)
+        self.idle_signal = Signal()
+        """Notified when work ends (an action, a timer's tick, a worker's input): what ``_wait_idle`` sleeps on."""
+        self.timers = TimerSet(self.clock, on_wait=self.notify_idle)
         self._health_timers = TimerSet(WallClock())
         self._started_ns = time.monotonic_ns()
         self._declared: list[Any] = []
@@ -490,8 +492,14 @@ class Node:
         return self._step_lock if self.lockstep else contextlib.nullcontext()
 
     def idle_when(self, probe: Callable[[], bool]) -> None:
-        """Declare a worker's idleness: lockstep ends a step only when every probe says idle."""
+        """Declare a worker's idleness: lockstep ends a step only when every probe says idle. The worker calls
+        ``notify_idle`` when it finishes a piece of work, so the step goes on at once (a probe that changes
+        unannounced is still seen, within a few milliseconds)."""
         self._idle_probes.append(probe)
+
+    def notify_idle(self) -> None:
+        """A worker finished a piece of work: a lockstep step waiting for the node to be idle looks again now."""
+        self.idle_signal.notify()
 
     def idle(self) -> bool:
         """Whether this node has finished all the work it has been handed (lockstep)."""
@@ -528,7 +536,7 @@ class Node:
             )
 
     def _wait_idle(self, t: int) -> None:
-        done = wait_for(self.idle, timeout_s=self.step_timeout_s, stop=self.stop_event)
+        done = wait_for(self.idle, timeout_s=self.step_timeout_s, stop=self.stop_event, signal=self.idle_signal)
         if not done and not self.stop_event.is_set():
             self.step_stats.timeouts += 1
             log.warning("lockstep step %.2f s: still busy after %g s; going on", t / NS_PER_S, self.step_timeout_s)
@@ -665,6 +673,7 @@ class Node:
                         reply = self._run_action(query)
                     finally:
                         self._actions_running -= 1
+                        self.notify_idle()
                 self._reply(query, reply)
             except Exception:
                 self.counters.add("errors.action_reply")

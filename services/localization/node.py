@@ -102,6 +102,7 @@ class Localization:
                     self.publish(0)
             finally:
                 self.inbox.task_done()
+                self.node.notify_idle()
 
     def fuse(self, kind: str, message: Any) -> None:
         t = seconds(message.header.stamp_ns)

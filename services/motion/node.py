@@ -268,6 +268,7 @@ class Motion:
                 log.warning("could not report the obstacle at (%.1f, %.1f): %s", x, y, error)
             finally:
                 self.reports.task_done()
+                self.node.notify_idle()
 
     # ------------------------------------------------------------------ actions
 

@@ -237,6 +237,7 @@ class Orchestrator:
                     keep.append((kind, value))
             finally:
                 self.events.task_done()
+                self.node.notify_idle()
         for item in keep:
             self.events.put(item)
 
@@ -301,6 +302,7 @@ class Orchestrator:
                     self._handle(kind, value)
             finally:
                 self.events.task_done()
+                self.node.notify_idle()
 
     def tick(self, _now_ns: int) -> None:
         """The machine's timers advance on the node's clock (simulated time in simulation)."""

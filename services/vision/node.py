@@ -114,6 +114,7 @@ class Vision:
             finally:
                 with self.lock:
                     self.busy = False
+                self.node.notify_idle()
 
     def idle(self) -> bool:
         """No frame waiting and none being processed (lockstep)."""

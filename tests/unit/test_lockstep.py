@@ -8,7 +8,7 @@ from functools import partial
 
 from schemas import keys
 from services.common.clock import SimClock, TimerSet
-from services.common.lockstep import Inbox, KeyFilter, StepStats, merge_counts, settle
+from services.common.lockstep import Inbox, KeyFilter, Signal, StepStats, merge_counts, settle, wait_for
 
 POSE, SONAR, CLI = keys.POSE.key(), keys.SONAR.key(), keys.BUTTONS.key()
 
@@ -127,3 +127,45 @@ def test_timers_say_when_they_have_caught_up_with_the_clock() -> None:
         stop.set()
         clock.notify()
         thread.join(timeout=2)
+
+
+def test_timers_announce_each_time_they_go_back_to_waiting() -> None:
+    """What the idle signal hears from the timers: one announcement per wait, so a step wakes when they catch up."""
+    clock, stop = SimClock(), threading.Event()
+    signal = Signal()
+    timers = TimerSet(clock, on_wait=signal.notify)
+    timers.add(0.05, lambda _now: None, name="tick")
+    thread = threading.Thread(target=timers.run, args=(stop,))
+    thread.start()
+    try:
+        assert wait_for(lambda: signal.generation >= 1, timeout_s=2.0, stop=stop), "waiting for the first tick"
+        before = signal.generation
+        clock.advance(50_000_000)
+        assert wait_for(lambda: signal.generation > before, timeout_s=2.0, stop=stop, signal=signal)
+        assert timers.caught_up(), "announced once the tick fired and the timers went back to waiting"
+        assert signal.generation == before + 1
+    finally:
+        stop.set()
+        clock.notify()
+        thread.join(timeout=2)
+
+
+def test_a_signalled_wait_wakes_on_the_signal_and_still_sees_what_nobody_signalled() -> None:
+    stop, signal = threading.Event(), Signal()
+    done = threading.Event()
+    flags = {"signalled": False, "silent": False}
+
+    def later(name: str, notify: bool) -> None:
+        time.sleep(0.05)
+        flags[name] = True
+        if notify:
+            signal.notify()
+
+    for name, notify in (("signalled", True), ("silent", False)):
+        worker = threading.Thread(target=later, args=(name, notify))
+        worker.start()
+        assert wait_for(partial(flags.__getitem__, name), timeout_s=5.0, stop=stop, signal=signal), name
+        worker.join()
+    assert not wait_for(done.is_set, timeout_s=0.05, stop=stop, signal=signal), "the deadline still holds"
+    stop.set()
+    assert not wait_for(done.is_set, timeout_s=5.0, stop=stop, signal=signal), "... and so does stop"
