@@ -222,7 +222,7 @@ class Node:
         self._own_session = session is None
         self.session = session if session is not None else open_session(settings.zenoh)
         self.clock: TimeSource = SimClock() if settings.clock.source == "sim" else WallClock()
-        self.idle_signal = Signal()
+        self._idle_signal = Signal()
         """Notified when work ends (an action, a timer's tick, a worker's input): what ``_wait_idle`` sleeps on."""
         self.timers = TimerSet(self.clock, on_wait=self.notify_idle)
         self._health_timers = TimerSet(WallClock())
@@ -499,7 +499,7 @@ class Node:
 
     def notify_idle(self) -> None:
         """A worker finished a piece of work: a lockstep step waiting for the node to be idle looks again now."""
-        self.idle_signal.notify()
+        self._idle_signal.notify()
 
     def idle(self) -> bool:
         """Whether this node has finished all the work it has been handed (lockstep)."""
@@ -536,7 +536,7 @@ class Node:
             )
 
     def _wait_idle(self, t: int) -> None:
-        done = wait_for(self.idle, timeout_s=self.step_timeout_s, stop=self.stop_event, signal=self.idle_signal)
+        done = wait_for(self.idle, timeout_s=self.step_timeout_s, stop=self.stop_event, signal=self._idle_signal)
         if not done and not self.stop_event.is_set():
             self.step_stats.timeouts += 1
             log.warning("lockstep step %.2f s: still busy after %g s; going on", t / NS_PER_S, self.step_timeout_s)

@@ -116,6 +116,13 @@ class Running:
     reader: threading.Thread | None = None
 
 
+def process_cpu_s(pid: int) -> float:
+    """CPU time (user + system) process ``pid`` has used so far, s (Linux ``/proc``; OSError elsewhere)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    ticks = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    return (int(fields[11]) + int(fields[12])) / ticks
+
+
 class Launcher:
     """Runs one profile."""
 
@@ -284,12 +291,10 @@ class Launcher:
 
     def cpu_seconds(self) -> dict[str, float]:
         """CPU time (user + system) each running service has used so far (Linux ``/proc``; empty elsewhere)."""
-        ticks = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
         out = {}
         for name, running in self.running.items():
             try:
-                fields = Path(f"/proc/{running.process.pid}/stat").read_text().rsplit(")", 1)[1].split()
-                out[name] = (int(fields[11]) + int(fields[12])) / ticks
+                out[name] = process_cpu_s(running.process.pid)
             except (OSError, IndexError, ValueError):
                 continue
         return out

@@ -27,7 +27,7 @@ from schemas.catalog import SimStatus
 from schemas.files import Course
 from schemas.keys import KeySpec
 from schemas.messages import Bumper, Buttons, Clock, GroundTruth
-from schemas.robot import RobotDescription
+from schemas.robot import RobotDescription, SonarMount
 from services.common.geomap import GeoMap
 from services.common.kinematics import NS_PER_S, PlantParams, body_velocity
 from services.executive.controller import ExecutiveParams, SpeedController
@@ -226,8 +226,7 @@ class Simulation:
         due = self._due_now()
         if "gps" in due:
             self.gps.measure(t_s, t_ns, x, y, vel[0], vel[1], self.every["gps"] * self.dt)
-        if self.gps.pending:
-            out += [Output(keys.GPS, fix) for fix in self.gps.deliver(t_s)]
+        out += [Output(keys.GPS, fix) for fix in self.gps.deliver(t_s)]
         if "imu" in due:
             out.append(Output(keys.IMU, self.imu.sample(t_ns, yaw, self.omega_rps, self.v_mps, accel)))
         if "wheels" in due:
@@ -277,25 +276,26 @@ class Simulation:
 
     def _sonar(self, t_ns: int, x: float, y: float, yaw: float) -> Any:
         sonar = self.rover.sonar
-        c, s = math.cos(yaw), math.sin(yaw)
-        ranges = []
-        spread = sonar.beam_width_rad / 3
-        clear = self.world.nothing_within(x, y, sonar.max_range_m + self._sonar_reach_m)
-        for mount in sonar.mounts:
-            if clear:  # no echo within range: every ray would miss (and draw no noise)
-                ranges.append(sonar.max_range_m)
-                continue
-            ox, oy = x + mount.x_m * c - mount.y_m * s, y + mount.x_m * s + mount.y_m * c
-            heading = yaw + mount.yaw_rad
-            distance = min(self.world.ray(ox, oy, heading + d, sonar.max_range_m) for d in (-spread, 0, spread))
-            if distance < sonar.max_range_m:
-                distance += float(self.sonar_rng.normal(0.0, self.course.noise.sonar_sigma_m))
-            ranges.append(min(sonar.max_range_m, max(sonar.min_range_m, distance)))
+        if self.world.nothing_within(x, y, sonar.max_range_m + self._sonar_reach_m):
+            ranges = [sonar.max_range_m] * len(sonar.mounts)  # no echo within reach: every ray would miss
+        else:
+            ranges = [self._echo(mount, x, y, yaw) for mount in sonar.mounts]
         t_s = t_ns / NS_PER_S
         for stuck in self.course.faults.sonar_stuck:
             if stuck.index < len(ranges) and stuck.start_s <= t_s < stuck.start_s + stuck.duration_s:
                 ranges[stuck.index] = min(sonar.max_range_m, stuck.value_m)
         return sonar.scan(ranges, t_ns)
+
+    def _echo(self, mount: SonarMount, x: float, y: float, yaw: float) -> float:
+        """One transducer's reading: the nearest of three rays across its beam, with noise when it hits."""
+        sonar = self.rover.sonar
+        c, s = math.cos(yaw), math.sin(yaw)
+        ox, oy = x + mount.x_m * c - mount.y_m * s, y + mount.x_m * s + mount.y_m * c
+        heading, spread = yaw + mount.yaw_rad, sonar.beam_width_rad / 3
+        distance = min(self.world.ray(ox, oy, heading + d, sonar.max_range_m) for d in (-spread, 0, spread))
+        if distance < sonar.max_range_m:
+            distance += float(self.sonar_rng.normal(0.0, self.course.noise.sonar_sigma_m))
+        return min(sonar.max_range_m, max(sonar.min_range_m, distance))
 
     def status(self, *, paused: bool) -> SimStatus:
         """The reply of the simulator's ``status`` action: simulated time, course, the referee's report."""

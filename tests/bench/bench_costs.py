@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import statistics
 import subprocess
 import sys
@@ -134,7 +133,7 @@ def _record_at(rate: float, seconds: float) -> tuple[int, int, float]:
 
     from services.common.session import open_session  # noqa: PLC0415
     from services.common.settings import ZenohSettings  # noqa: PLC0415
-    from services.launch.launcher import free_port  # noqa: PLC0415
+    from services.launch.launcher import free_port, process_cpu_s  # noqa: PLC0415
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     meeting = open_session(ZenohSettings(mode="router", listen=[endpoint], connect=[]))
@@ -147,13 +146,13 @@ def _record_at(rate: float, seconds: float) -> tuple[int, int, float]:
         )  # fmt: skip
         try:
             time.sleep(2.0)
-            began = _cpu_s(recorder.pid)
+            began = process_cpu_s(recorder.pid)
             child = subprocess.run(
                 [sys.executable, __file__, "--publish", f"{rate:g}", "--seconds", f"{seconds:g}", "--endpoint",
                  endpoint], cwd=ROOT, capture_output=True, text=True, timeout=seconds + 60, check=True,
             )  # fmt: skip
             sent = int(child.stdout.strip().splitlines()[-1])
-            cpu = 100 * (_cpu_s(recorder.pid) - began) / (seconds + 1.5)
+            cpu = 100 * (process_cpu_s(recorder.pid) - began) / (seconds + 1.5)
             recorder.wait(timeout=60)
         finally:
             if recorder.poll() is None:
@@ -163,11 +162,6 @@ def _record_at(rate: float, seconds: float) -> tuple[int, int, float]:
             recorded = sum(1 for _schema, channel, _message in make_reader(stream).iter_messages()
                            if channel.topic.endswith("state/pose"))  # fmt: skip
     return sent, recorded, cpu
-
-
-def _cpu_s(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def publish(rate: float, seconds: float, endpoint: str) -> int:

@@ -96,11 +96,10 @@ def breakdown(seconds: float, *, camera: bool) -> dict[str, float]:
     for name, (owner, method) in parts.items():
         setattr(owner, method, timed(name, getattr(owner, method)))
     run_core(seconds, camera=camera, sim=sim)
-    per_s = {name: 1e3 * value / seconds for name, value in spent.items()}
-    sensors = sum(value for name, value in per_s.items() if name not in ("outputs", "step"))
-    rows = {name: value for name, value in per_s.items() if name not in ("outputs", "step")}
-    rows["other messages (clock 100 Hz, bumper, buttons, referee)"] = per_s["outputs"] - sensors
-    rows["physics and control (MRAC, plants, pymunk, referee)"] = per_s["step"] - per_s["outputs"]
+    rows = {name: 1e3 * value / seconds for name, value in spent.items()}
+    outputs, step = rows.pop("outputs"), rows.pop("step")
+    rows["other messages (clock 100 Hz, bumper, buttons, referee)"] = outputs - sum(rows.values())
+    rows["physics and control (MRAC, plants, pymunk, referee)"] = step - outputs
     return rows
 
 
@@ -108,8 +107,7 @@ def camera_costs(frames: int) -> dict[str, list[float]]:
     """Times (ms) of ``frames`` frames from poses along the course: render still, render turning (the motion
     blur of a 0.5 rad/s turn), JPEG encode, and render + encode as the run does them (every other frame
     turning)."""
-    course, geomap = load_course(BUILTIN_COURSE)
-    sim = Simulation(SimulatorTable(camera=True), RobotDescription(), course, geomap)
+    sim = simulation(camera=True)
     assert sim.camera is not None
     costs: dict[str, list[float]] = {"render, still": [], "render, turning": [], "JPEG encode": [], "frame": []}
     for k in range(frames):
