@@ -128,18 +128,18 @@ class Estimator:
             status = EstimateStatus.OK
         return Estimate(self.t_s, x, P, status, self.filter.kind, age, self.noise.gps_bias_m)
 
-    def pose_valid(self) -> bool:
-        """Whether the FSM may rely on the pose (Setup waits on it)."""
-        estimate = self.estimate()
+    def pose_valid(self, estimate: Estimate | None = None) -> bool:
+        """Whether the FSM may rely on the pose (Setup waits on it); of ``estimate`` if given (the current one)."""
+        estimate = estimate or self.estimate()
         return (
             estimate is not None
             and estimate.status in (EstimateStatus.OK, EstimateStatus.DEGRADED)
             and estimate.horizontal_sigma_m <= self.table.valid_sigma_m
         )
 
-    def gps_lost(self) -> bool:
-        """An initialised filter without an accepted fix for ``gps_timeout_s``."""
-        estimate = self.estimate()
+    def gps_lost(self, estimate: Estimate | None = None) -> bool:
+        """An initialised filter without an accepted fix for ``gps_timeout_s``; of ``estimate`` if given."""
+        estimate = estimate or self.estimate()
         return estimate is not None and (estimate.gps_age_s is None or estimate.gps_age_s > self.table.gps_timeout_s)
 
     # ------------------------------------------------------------------ time
@@ -195,7 +195,7 @@ class Estimator:
 
     def on_imu(self, t_s: float, gyro: Array, accel: Array, mag: Array) -> bool:
         """Gyro (Eq. 4b's omega) and, by TRIAD, an attitude measurement; True if used."""
-        if not (np.all(np.isfinite(gyro)) and np.all(np.isfinite(accel)) and np.all(np.isfinite(mag))):
+        if not (np.isfinite(gyro).all() and np.isfinite(accel).all() and np.isfinite(mag).all()):
             self.counters["non_finite"] += 1
             return False
         if not self._accept_time(t_s):

@@ -78,16 +78,23 @@ def euler_of(q: Array) -> tuple[float, float, float]:
 
 
 def euler_jacobian(q: Array) -> Array:
-    """3x4 d(roll, pitch, yaw)/dq by central differences (for the published covariance only)."""
-    jac = np.zeros((3, 4))
-    step = 1e-6
-    for i in range(4):
-        dq = np.zeros(4)
-        dq[i] = step
-        hi, lo = np.array(euler_of(q + dq)), np.array(euler_of(q - dq))
-        diff = hi - lo
-        diff = (diff + math.pi) % (2 * math.pi) - math.pi
-        jac[:, i] = diff / (2 * step)
+    """3x4 d(roll, pitch, yaw)/dq of ``euler_of`` (for the published covariance only), in closed form.
+
+    Each angle is an atan2 (or asin) of quadratics in q, so its gradient is
+    the quotient rule's: for atan2(n, d), (d dn - n dd) / (n^2 + d^2); for
+    asin(s), ds / sqrt(1 - s^2), zero where ``euler_of`` clamps s (gimbal lock).
+    """
+    w, x, y, z = q
+    n = 2.0 * (w * x + y * z)
+    d = 1.0 - 2.0 * (x * x + y * y)
+    k = 1.0 / (n * n + d * d)
+    s = 2.0 * (w * y - z * x)
+    c = 1.0 - s * s
+    p = 2.0 / math.sqrt(c) if c > 0.0 else 0.0
+    jac = np.empty((3, 4))
+    jac[0] = (2.0 * k * d * x, k * (2.0 * d * w + 4.0 * n * x), k * (2.0 * d * z + 4.0 * n * y), 2.0 * k * d * y)
+    jac[1] = (p * y, -p * z, p * w, -p * x)
+    jac[2] = yaw_gradient(q)
     return jac
 
 

@@ -102,7 +102,8 @@ class Localization:
                     self.publish(0)
             finally:
                 self.inbox.task_done()
-                self.node.notify_idle()
+                if not self.inbox.unfinished_tasks:  # idle only with nothing left (lockstep waits for that)
+                    self.node.notify_idle()
 
     def fuse(self, kind: str, message: Any) -> None:
         t = seconds(message.header.stamp_ns)
@@ -138,7 +139,7 @@ class Localization:
     def publish(self, _now_ns: int) -> None:
         with self.lock:
             estimate = self.estimator.estimate()
-            valid, lost = self.estimator.pose_valid(), self.estimator.gps_lost()
+            valid, lost = self.estimator.pose_valid(estimate), self.estimator.gps_lost(estimate)
             for name, count in self.estimator.counters.items():
                 self.node.counters.set(f"fusion.{name}", count)
         self.origin_set.update(self.origin is not None)
@@ -149,7 +150,7 @@ class Localization:
             return
         x = estimate.x
         cov = estimate.pose_covariance()
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(cov))):
+        if not (np.isfinite(x).all() and np.isfinite(cov).all()):
             self.node.counters.add("non_finite_estimate")
             return
         self.pose_pub.put(

@@ -207,6 +207,9 @@ class Detector:
         similarity = table.similarity
         self.table_la = (self.luts[0][:, None] * _trapezoid(scaled, similarity.a)).astype(np.float32).ravel()
         self.table_b = _trapezoid(scaled, similarity.b).astype(np.float32).ravel()
+        # the a and b values that some lightness makes cone-coloured: every other pixel's similarity is 0
+        self.possible_a = (self.table_la.reshape(256, 256) > 0.0).any(axis=0).astype(np.uint8)
+        self.possible_b = (self.table_b.reshape(256, 256) > 0.0).any(axis=0).astype(np.uint8)
         self.coefficients = {True: table.distance_coefficients, False: table.body_distance_coefficients}
 
     def preprocess(self, bgr: Image) -> Image:
@@ -242,24 +245,43 @@ class Detector:
 
         Every input is an 8-bit (L, a) or (L, b) pair, so the terms are
         precomputed off-line, exactly, in two 256 x 256 tables (L's term folded
-        into a's): two lookups and a product per pixel.
+        into a's): two lookups and a product per pixel. Only pixels whose a and
+        b some lightness makes cone-coloured are looked up (two 256-entry
+        tables say which: a few percent of a frame); the rest are 0.
         """
-        rows = lab[..., 0].astype(np.intp) << 8
-        la = np.take(self.table_la, rows | lab[..., 1])
-        return np.asarray(cv2.multiply(la, np.take(self.table_b, rows | lab[..., 2])), np.float32)
+        L, a, b = cv2.split(lab)
+        out = np.zeros(lab.shape[:2], np.float32)
+        where = cv2.findNonZero(cv2.bitwise_and(cv2.LUT(a, self.possible_a), cv2.LUT(b, self.possible_b)))
+        if where is None:
+            return out
+        points = where.reshape(-1, 2)
+        xs, ys = points[:, 0], points[:, 1]
+        rows = L[ys, xs].astype(np.intp) << 8
+        out[ys, xs] = self.table_la[rows | a[ys, xs]] * self.table_b[rows | b[ys, xs]]
+        return out
 
     def segments(self, lab: Image, similarity: NDArray[np.float32]) -> list[Region]:
         """Steps 4 and 5: seeds, then region growing from one seed of each seed group."""
         seg = self.table.segmentation
         seeds = (similarity > seg.t_h).astype(np.uint8)
-        count, labels, stats, centroids = cv2.connectedComponentsWithStats(seeds, connectivity=8)
+        # labelled within the seeds' bounding box (seeds are sparse), by block-based decision trees: OpenCV's
+        # default labelling with statistics takes 1.3 ms on a full frame's search area, this 0.1 ms
+        bx, by, bw, bh = cv2.boundingRect(seeds)
+        if bw == 0:
+            return []
+        count, labels, stats, centroids = cv2.connectedComponentsWithStatsWithAlgorithm(
+            seeds[by : by + bh, bx : bx + bw], 8, cv2.CV_32S, cv2.CCL_BBDT
+        )
         if count <= 1:
             return []
+        stats[:, 0] += bx
+        stats[:, 1] += by
+        centroids += (bx, by)
         areas = stats[1:, cv2.CC_STAT_AREA]
         order = np.argsort(-areas)[: min(seg.max_seeds, 250, int((areas >= seg.min_seed_pixels).sum()))] + 1
         rows, cols = similarity.shape
         mask = np.zeros((rows + 2, cols + 2), np.uint8)
-        mask[1:-1, 1:-1][similarity <= seg.t_g] = 1
+        mask[1:-1, 1:-1] = similarity <= seg.t_g  # 1 bars a pixel (assigned as a view: 30 times faster than by boolean index)
         tolerance = (seg.t_e * 255.0,) * 3
         grown: list[int] = []
         rects: list[Sequence[int]] = []
@@ -277,14 +299,14 @@ class Detector:
             x, y, w, h = stats[component, :4]
             gx, gy = centroids[component]
             cx, cy = int(gx), int(gy)
-            if labels[cy, cx] == component:  # the centroid is a seed: grow from it (the usual case)
+            if labels[cy - by, cx - bx] == component:  # the centroid is a seed: grow from it (the usual case)
                 if mask[cy + 1, cx + 1] == 0:
                     fill(cx, cy)
                 if stats[component, cv2.CC_STAT_AREA] < 10:
                     continue
             # grow from the seed nearest the centroid (edge pixels are blended with the background), and
             # again from a seed the region did not reach (a colour edge inside the group), a few times at most
-            wy, wx = np.nonzero(labels[y : y + h, x : x + w] == component)
+            wy, wx = np.nonzero(labels[y - by : y - by + h, x - bx : x - bx + w] == component)
             for _ in range(4 if len(wy) >= 10 else 1):
                 open_seeds = mask[wy + y + 1, wx + x + 1] == 0
                 if not open_seeds.any() or len(grown) >= limit:

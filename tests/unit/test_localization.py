@@ -20,6 +20,7 @@ from services.localization.filters import make_filter
 from services.localization.model import (
     DIM,
     Q,
+    euler_jacobian,
     euler_of,
     predict_one,
     process,
@@ -100,6 +101,21 @@ def test_triad_recovers_a_known_attitude() -> None:
     assert yaw_of(q_wrong) == pytest.approx(yaw + declination, abs=1e-6)
     assert triad(accel_b, accel_b, 0.0) is None, "parallel vectors give no attitude"
     assert triad(np.array([np.nan, 0, 9.8]), mag_b, 0.0) is None
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_the_euler_jacobian_is_the_central_differences_of_euler_of(seed) -> None:
+    rng = np.random.default_rng(seed)
+    q = rng.normal(size=4)
+    q *= rng.uniform(0.8, 1.2) / np.linalg.norm(q)  # a filter's quaternion is only near unit
+    step = 1e-6
+    numeric = np.zeros((3, 4))
+    for i in range(4):
+        dq = np.zeros(4)
+        dq[i] = step
+        diff = np.array(euler_of(q + dq)) - np.array(euler_of(q - dq))
+        numeric[:, i] = ((diff + math.pi) % (2 * math.pi) - math.pi) / (2 * step)
+    assert euler_jacobian(q) == pytest.approx(numeric, rel=1e-5, abs=1e-6)
 
 
 def test_ekf_correction_gives_filterpys_numbers_and_the_ukf_agrees_on_a_linear_measurement() -> None:

@@ -46,13 +46,15 @@ def test_the_lookup_tables_equal_algorithm_1_on_the_chroma_per_lightness() -> No
     detector = Detector(TABLE)
     rng = np.random.default_rng(0)
     lab = rng.integers(0, 256, size=(20, 30, 3), dtype=np.uint8)
+    lab[10:, :, 1:] = rng.integers(130, 230, size=(10, 30, 2))  # half of them orange-ish: nonzero terms too
     got = detector.similarity(lab)
     floor = TABLE.segmentation.dark_floor
-    for y, x in [(0, 0), (5, 7), (19, 29), (10, 3)]:
+    for y, x in np.ndindex(*lab.shape[:2]):  # every pixel, the ones the sparse lookup skips too
         L, a, b = (int(v) for v in lab[y, x])
         scale = 128.0 / max(L, floor)
         a2, b2 = (128 + (c - 128) * scale for c in (a, b))
         assert got[y, x] == pytest.approx(color_similarity(L, a2, b2, TABLE.similarity), abs=1e-5)
+    assert (got[10:] > 0).mean() > 0.1, "the orange half exercises the lookups"
     assert all(len(t) == 256 for t in luts)
 
 
