@@ -53,6 +53,7 @@ from services.common.lockstep import Inbox, KeyFilter, Signal, StepStats, merge_
 from services.common.session import open_session
 from services.common.settings import CommonSettings
 from services.common.systemd import Notifier
+from services.common.threads import name_callback_thread, name_this_thread
 
 log = logging.getLogger(__name__)
 
@@ -364,6 +365,7 @@ class Node:
         jpeg = spec.encoding is Encoding.JPEG
 
         def on_sample(sample: zenoh.Sample) -> None:
+            name_callback_thread()
             key = str(sample.key_expr)
             deliver: Callable[[], None] | None = None
             order: tuple[int, str, int] | None = None
@@ -429,7 +431,11 @@ class Node:
             missing = [spec.template for spec in EVERY_TOPIC if not self.interface.may_subscribe(spec)]
             if missing:
                 raise ValueError(f"{self.name} taps every key but does not declare {', '.join(missing)}")
-        self._declared.append(self.session.declare_subscriber(f"{keys.ROOT}/{self.robot}/**", callback))
+        def on_sample(sample: zenoh.Sample) -> None:
+            name_callback_thread()
+            callback(sample)
+
+        self._declared.append(self.session.declare_subscriber(f"{keys.ROOT}/{self.robot}/**", on_sample))
         self._subscribes.update(spec.pattern(robot=self.robot) for spec in EVERY_TOPIC)
 
     def watch(self, spec: KeySpec, callback: Callable[[zenoh.Sample], None], **parts: str) -> None:
@@ -776,7 +782,11 @@ class Node:
             self.clock.notify()
 
     def _start_thread(self, target: Callable[[], None], name: str) -> None:
-        thread = threading.Thread(target=target, name=f"{self.name}-{name}", daemon=True)
+        def named() -> None:
+            name_this_thread(name)  # its role: the process already says which service it is
+            target()
+
+        thread = threading.Thread(target=named, name=f"{self.name}-{name}", daemon=True)
         thread.start()
         self._threads.append(thread)
 

@@ -123,6 +123,27 @@ def process_cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / ticks
 
 
+ZENOH_RUNTIME = re.compile(r"(rx|tx|net|acc|app)-\d+")
+"""Zenoh's own threads (its runtime's pools), by their names."""
+
+
+def thread_cpu_s(pid: int) -> dict[str, float]:
+    """CPU time (user + system) of process ``pid`` per thread name (``services/common/threads.py``), s:
+    ``main`` the main thread (imports, settings, the timers), ``zenoh-runtime`` Zenoh's own threads,
+    ``python`` any thread left unnamed (Linux ``/proc``; OSError elsewhere)."""
+    ticks = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    out: dict[str, float] = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            name = (task / "comm").read_text().strip()
+            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue  # the thread ended meanwhile
+        name = "main" if task.name == str(pid) else "zenoh-runtime" if ZENOH_RUNTIME.fullmatch(name) else name
+        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / ticks
+    return out
+
+
 class Launcher:
     """Runs one profile."""
 
@@ -295,6 +316,16 @@ class Launcher:
         for name, running in self.running.items():
             try:
                 out[name] = process_cpu_s(running.process.pid)
+            except (OSError, IndexError, ValueError):
+                continue
+        return out
+
+    def thread_cpu_seconds(self) -> dict[str, dict[str, float]]:
+        """Per running service, its CPU time so far per thread name (``thread_cpu_s``; empty elsewhere)."""
+        out = {}
+        for name, running in self.running.items():
+            try:
+                out[name] = thread_cpu_s(running.process.pid)
             except (OSError, IndexError, ValueError):
                 continue
         return out

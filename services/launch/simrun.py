@@ -65,6 +65,14 @@ class RunResult:
     messages_dropped: int
     reason: str
     cpu_s: dict[str, float] = field(default_factory=dict)
+    """Per service, CPU seconds from its start to the run's end (``startup_cpu_s`` included)."""
+    startup_s: float = 0.0
+    """Wall time from the launch until the machine's first state (the services loaded and connected)."""
+    startup_cpu_s: dict[str, float] = field(default_factory=dict)
+    """Per service, CPU seconds by then (imports, settings, maps): a fixed cost, not one per simulated second."""
+    cpu_threads_s: dict[str, dict[str, float]] = field(default_factory=dict)
+    """Per service, its CPU seconds per thread (``launcher.thread_cpu_s``: main, its workers, lockstep, Zenoh's
+    callbacks and runtime) at the run's end."""
     messages_missing: dict[str, int] = field(default_factory=dict)
     """Per key: sent by its publisher (its last health report) but not recorded by then."""
     recording_error: str | None = None
@@ -159,6 +167,8 @@ def run(  # noqa: PLR0915  # the run from start to report, in the order it happe
     reason = "the mission finished"
     final: RefereeReport | None = None
     cpu: dict[str, float] = {}
+    cpu_threads: dict[str, dict[str, float]] = {}
+    startup_s, startup_cpu = 0.0, dict[str, float]()
     try:
         recorder = Recorder(launcher.session, run_dir / "run.mcap", robot=robot,
                             clock=log_clock or ("sim" if _follows_sim_clock(spec) else "wall"))  # fmt: skip
@@ -168,6 +178,7 @@ def run(  # noqa: PLR0915  # the run from start to report, in the order it happe
         while progress.state == "-" and time.monotonic() < deadline:
             launcher.supervise()
             time.sleep(0.1)
+        startup_s, startup_cpu = time.monotonic() - started, launcher.cpu_seconds()
         if not lockstep:  # in lockstep the simulator presses start at a set simulated time
             launcher.client.call("simulator", "press", {"button": "start"}, timeout_s=5.0)
         while True:
@@ -188,7 +199,7 @@ def run(  # noqa: PLR0915  # the run from start to report, in the order it happe
                 break
             time.sleep(0.2)
         final = referee(launcher)
-        cpu = launcher.cpu_seconds()
+        cpu, cpu_threads = launcher.cpu_seconds(), launcher.thread_cpu_seconds()
     finally:
         for subscriber in subscribers:
             subscriber.undeclare()
@@ -215,6 +226,9 @@ def run(  # noqa: PLR0915  # the run from start to report, in the order it happe
         messages_dropped=recorder.dropped,
         reason=reason,
         cpu_s=cpu,
+        startup_s=startup_s,
+        startup_cpu_s=startup_cpu,
+        cpu_threads_s=cpu_threads,
         messages_missing=recorder.missing(),
         recording_error=recorder.error,
         restarts=launcher.restarts(),

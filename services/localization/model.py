@@ -84,18 +84,28 @@ def euler_jacobian(q: Array) -> Array:
     the quotient rule's: for atan2(n, d), (d dn - n dd) / (n^2 + d^2); for
     asin(s), ds / sqrt(1 - s^2), zero where ``euler_of`` clamps s (gimbal lock).
     """
-    w, x, y, z = q
+    w, x, y, z = q.tolist()
     n = 2.0 * (w * x + y * z)
     d = 1.0 - 2.0 * (x * x + y * y)
     k = 1.0 / (n * n + d * d)
     s = 2.0 * (w * y - z * x)
     c = 1.0 - s * s
     p = 2.0 / math.sqrt(c) if c > 0.0 else 0.0
-    jac = np.empty((3, 4))
-    jac[0] = (2.0 * k * d * x, k * (2.0 * d * w + 4.0 * n * x), k * (2.0 * d * z + 4.0 * n * y), 2.0 * k * d * y)
-    jac[1] = (p * y, -p * z, p * w, -p * x)
-    jac[2] = yaw_gradient(q)
-    return jac
+    ny = 2.0 * (w * z + x * y)
+    dy = 1.0 - 2.0 * (y * y + z * z)
+    ky = 1.0 / (ny * ny + dy * dy)
+    return np.array(
+        [
+            (2.0 * k * d * x, k * (2.0 * d * w + 4.0 * n * x), k * (2.0 * d * z + 4.0 * n * y), 2.0 * k * d * y),
+            (p * y, -p * z, p * w, -p * x),
+            (
+                2.0 * ky * dy * z,
+                2.0 * ky * dy * y,
+                ky * (2.0 * dy * x + 4.0 * ny * y),
+                ky * (2.0 * dy * w + 4.0 * ny * z),
+            ),
+        ]
+    )
 
 
 def quaternion_from_yaw(yaw: float) -> Array:

@@ -1,7 +1,9 @@
 """The localization service: GPS, IMU and odometry fused by an EKF or a UKF into the pose (Section 5.2).
 
 Inputs go from Zenoh's threads to one queue and are fused in arrival order
-on the node's own thread (``estimator.Estimator`` does the work). The pose
+on the node's own thread (``estimator.Estimator`` does the work); in
+lockstep, where one thread hands a step's inputs over in a fixed order, they
+are fused as they are handed over. The pose
 goes out every ``1 / publish_hz`` of fused sensor time with the filter's
 covariance; conditions pose_valid, gps_lost, gps_ok and origin_set follow
 it (and are refreshed each second of the node clock).
@@ -78,12 +80,29 @@ class Localization:
     # ------------------------------------------------------------------ Zenoh threads
 
     def enqueue(self, kind: str, message: Any) -> None:
+        if self.node.lockstep:
+            # lockstep hands a step's messages over in their fixed order on one thread: fused right there, they
+            # are fused in the order the queue would keep, without waking the fusion thread for each (a
+            # thread switch per message cost more than the fusion)
+            self.take(kind, message)
+            return
         try:
             self.inbox.put_nowait((kind, message))
         except queue.Full:
             self.node.counters.add("inputs_dropped_queue_full")
 
     # ------------------------------------------------------------------ the fusion thread
+
+    def take(self, kind: str, message: Any) -> None:
+        """Fuse one input; publish the pose when it is due."""
+        with self.lock:
+            self.fuse(kind, message)
+            t = self.estimator.t_s
+        # the pose goes out on the estimate's own time: every 1/publish_hz of fused sensor time, so the
+        # rate is the same at any simulation speed and under any load (no timer that can fall behind)
+        if t is not None and t - self.last_publish_s >= self.period_s - 1e-4:
+            self.last_publish_s = t
+            self.publish(0)
 
     def loop(self, stop: threading.Event) -> None:
         while not stop.is_set():
@@ -92,14 +111,7 @@ class Localization:
             except queue.Empty:
                 continue
             try:
-                with self.lock:
-                    self.fuse(kind, message)
-                    t = self.estimator.t_s
-                # the pose goes out on the estimate's own time: every 1/publish_hz of fused sensor time, so the
-                # rate is the same at any simulation speed and under any load (no timer that can fall behind)
-                if t is not None and t - self.last_publish_s >= self.period_s - 1e-4:
-                    self.last_publish_s = t
-                    self.publish(0)
+                self.take(kind, message)
             finally:
                 self.inbox.task_done()
                 if not self.inbox.unfinished_tasks:  # idle only with nothing left (lockstep waits for that)

@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -208,8 +209,8 @@ class Detector:
         self.table_la = (self.luts[0][:, None] * _trapezoid(scaled, similarity.a)).astype(np.float32).ravel()
         self.table_b = _trapezoid(scaled, similarity.b).astype(np.float32).ravel()
         # the a and b values that some lightness makes cone-coloured: every other pixel's similarity is 0
-        self.possible_a = (self.table_la.reshape(256, 256) > 0.0).any(axis=0).astype(np.uint8)
-        self.possible_b = (self.table_b.reshape(256, 256) > 0.0).any(axis=0).astype(np.uint8)
+        self.possible_a: NDArray[np.uint8] = np.asarray((self.table_la.reshape(256, 256) > 0.0).any(axis=0), np.uint8)
+        self.possible_b: NDArray[np.uint8] = np.asarray((self.table_b.reshape(256, 256) > 0.0).any(axis=0), np.uint8)
         self.coefficients = {True: table.distance_coefficients, False: table.body_distance_coefficients}
 
     def preprocess(self, bgr: Image) -> Image:
@@ -249,9 +250,11 @@ class Detector:
         b some lightness makes cone-coloured are looked up (two 256-entry
         tables say which: a few percent of a frame); the rest are 0.
         """
-        L, a, b = cv2.split(lab)
+        L, a, b = (np.asarray(channel, np.uint8) for channel in cv2.split(lab))
         out = np.zeros(lab.shape[:2], np.float32)
-        where = cv2.findNonZero(cv2.bitwise_and(cv2.LUT(a, self.possible_a), cv2.LUT(b, self.possible_b)))
+        where: NDArray[np.integer[Any] | np.floating[Any]] | None = cv2.findNonZero(
+            cv2.bitwise_and(cv2.LUT(a, self.possible_a), cv2.LUT(b, self.possible_b))
+        )
         if where is None:
             return out
         points = where.reshape(-1, 2)
@@ -281,7 +284,7 @@ class Detector:
         order = np.argsort(-areas)[: min(seg.max_seeds, 250, int((areas >= seg.min_seed_pixels).sum()))] + 1
         rows, cols = similarity.shape
         mask = np.zeros((rows + 2, cols + 2), np.uint8)
-        mask[1:-1, 1:-1] = similarity <= seg.t_g  # 1 bars a pixel (assigned as a view: 30 times faster than by boolean index)
+        mask[1:-1, 1:-1] = similarity <= seg.t_g  # 1 bars a pixel (as a view: 30x faster than a boolean index)
         tolerance = (seg.t_e * 255.0,) * 3
         grown: list[int] = []
         rects: list[Sequence[int]] = []

@@ -41,6 +41,19 @@ def test_magellan_sim_touches_the_destination_and_records_everything(tmp_path: P
     assert result["score_s"] <= result["elapsed_s"]
     assert [s for _, s in result["states"]][:3] == ["wait_start_button", "define_origin", "setup"]
     assert result["messages_dropped"] == 0
+    # the CPU figures: start-up within the whole, and per thread adding up to the whole (the threads named)
+    assert 0 < result["startup_s"] < result["wall_s"]
+    for service, seconds in result["cpu_s"].items():
+        assert 0 < result["startup_cpu_s"][service] <= seconds
+        threads = result["cpu_threads_s"][service]
+        # the live threads' (one that ended is in the process's figure only)
+        assert 0.8 * seconds <= sum(threads.values()) <= seconds + 0.05, (service, threads)
+        assert {"main", "zenoh-callback", "zenoh-runtime"} <= set(threads), (service, threads)
+    for service in ("localization", "planner", "motion", "vision", "orchestrator"):
+        assert "lockstep" in result["cpu_threads_s"][service]
+    fusion = result["cpu_threads_s"]["localization"].get("fusion", 0.0)
+    assert fusion < 0.2, f"in lockstep the inputs are fused as handed over, not on the fusion thread ({fusion} s)"
+    assert "detector" in result["cpu_threads_s"]["vision"]
     # against what each publisher says it sent (its last health report); a few may still be in flight then
     assert sum(result["messages_missing"].values()) <= 5, result["messages_missing"]
     # the recording, read back with the mcap reader
