@@ -63,6 +63,8 @@ class SimClock:
         self._now_ns = 0
         self._started = False
         self._changed = threading.Condition()
+        self._deadlines: list[int] = []
+        """What each waiter waits for: an advance short of all of them wakes nobody."""
         self.backwards = 0
 
     @property
@@ -78,7 +80,10 @@ class SimClock:
                 return
             self._now_ns = sim_time_ns
             self._started = True
-            self._changed.notify_all()
+            if self._deadlines and sim_time_ns >= min(self._deadlines):
+                # only when some waiter's time has come: a timer waiting for its 1 s tick is not woken (and the
+                # GIL not handed to it) at each 50 ms lockstep step
+                self._changed.notify_all()
 
     def now_ns(self) -> int:
         """The last simulation time received, ns."""
@@ -87,11 +92,15 @@ class SimClock:
     def wait_until(self, deadline_ns: int, stop: threading.Event) -> bool:
         """Block until simulation time reaches ``deadline_ns``, or ``stop`` is set."""
         with self._changed:
-            while self._now_ns < deadline_ns:
-                if stop.is_set():
-                    return False
-                # Re-check stop every 0.1 s of wall time: a paused simulator must not hang shutdown.
-                self._changed.wait(timeout=0.1)
+            self._deadlines.append(deadline_ns)
+            try:
+                while self._now_ns < deadline_ns:
+                    if stop.is_set():
+                        return False
+                    # Re-check stop every 0.1 s of wall time: a paused simulator must not hang shutdown.
+                    self._changed.wait(timeout=0.1)
+            finally:
+                self._deadlines.remove(deadline_ns)
             return not stop.is_set()
 
     def notify(self) -> None:

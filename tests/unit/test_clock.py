@@ -33,6 +33,36 @@ def test_sim_clock_wait_until_returns_when_time_arrives() -> None:
     assert reached == [True]
 
 
+class CountingCondition(threading.Condition):
+    """A condition that counts its wake-ups."""
+
+    notified = 0
+
+    def notify_all(self) -> None:
+        self.notified += 1
+        super().notify_all()
+
+
+def test_an_advance_short_of_every_waiters_deadline_wakes_nobody() -> None:
+    clock, stop = SimClock(), threading.Event()
+    clock._changed = changed = CountingCondition()  # the wake-ups are what is tested
+    reached: list[bool] = []
+    waiter = threading.Thread(target=lambda: reached.append(clock.wait_until(2 * NS_PER_S, stop)))
+    waiter.start()
+    deadline = time.monotonic() + 5
+    while not clock._deadlines and time.monotonic() < deadline:
+        time.sleep(0.001)
+    for step in range(1, 20):  # 50 ms steps short of 2 s: the waiter sleeps on
+        clock.advance(step * NS_PER_S // 20)
+    assert changed.notified == 0 and reached == []
+    clock.advance(2 * NS_PER_S)
+    waiter.join(timeout=5)
+    assert reached == [True] and changed.notified == 1
+    assert clock._deadlines == []
+    clock.advance(3 * NS_PER_S)
+    assert changed.notified == 1, "nobody waits"
+
+
 def test_sim_clock_wait_stops_on_stop_event() -> None:
     clock, stop = SimClock(), threading.Event()
     stop.set()
