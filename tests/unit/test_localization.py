@@ -311,3 +311,25 @@ def test_an_absurd_wheel_speed_after_a_spin_leaves_a_usable_covariance(kind) -> 
     estimate = estimator.estimate()
     assert estimate is not None and np.all(np.isfinite(estimate.x)) and np.all(np.isfinite(estimate.P))
     np.linalg.cholesky(estimate.P + np.eye(DIM) * 1e-12)
+
+
+def test_the_ekf_service_never_imports_filterpy_and_the_ukf_does_on_first_use() -> None:
+    """filterpy brings scipy and matplotlib: seconds of CPU at every start of a service that runs the EKF."""
+    import subprocess  # noqa: PLC0415
+    import sys  # noqa: PLC0415
+
+    script = (
+        "import sys, numpy as np\n"
+        "import services.localization.node\n"
+        "from schemas.messages import FilterKind\n"
+        "from schemas.robot import Drive\n"
+        "from services.localization.filters import make_filter\n"
+        "from services.localization.model import DIM\n"
+        "x = np.zeros(DIM); x[0] = 1.0\n"
+        "make_filter(FilterKind.EKF, x, np.eye(DIM), Drive())\n"
+        "assert 'filterpy' not in sys.modules, 'the EKF imported filterpy'\n"
+        "make_filter(FilterKind.UKF, x, np.eye(DIM), Drive())\n"
+        "assert 'filterpy' in sys.modules\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
