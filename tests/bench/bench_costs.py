@@ -10,8 +10,8 @@ Run: ``make bench`` or ``.venv/bin/python tests/bench/bench_costs.py [--only pla
 - **recorder**: the recorder (``magellan record``'s process, writing MCAP) against the message rate: a child
   process publishes 1 KB poses at a fixed rate for a few seconds, rate after rate, until the recorder's file
   holds fewer than all of them (its first drop).
-- **camera**: the whole stack's CPU per simulated second against the camera's rate (``magellan sim`` in lockstep
-  on the open field at 5, 10 and 15 frames a second).
+- **camera**: the whole stack's CPU per simulated second (after its start-up, a fixed cost) against the camera's
+  rate (``magellan sim`` in lockstep on the open field at 5, 10 and 15 frames a second).
 
 Figures go to stdout as tables; the curves to ``--png`` (default ``docs/costs.png``). The last figures and how
 to read them: docs/performance.md.
@@ -206,7 +206,8 @@ def camera_curve(rates: list[float]) -> list[tuple[float, ...]]:
                 capture_output=True, text=True, timeout=900,
             )  # fmt: skip
         result = json.loads(done.stdout.strip().splitlines()[-1])
-        cpu = result["cpu_s"]
+        startup = result["startup_cpu_s"]  # a fixed cost, not one per simulated second
+        cpu = {name: seconds - startup.get(name, 0.0) for name, seconds in result["cpu_s"].items()}
         sim_s = result["sim_time_s"]
         rows.append((rate, result["wall_s"], sim_s, 1e3 * sum(cpu.values()) / sim_s, 1e3 * cpu["vision"] / sim_s))
     return rows
