@@ -173,9 +173,24 @@ class SimulatorRunner:
                 merge_counts(merged, ack.published)
         return merged
 
+    def _providers(self, participants: set[str]) -> set[str]:
+        """The participants that publish what the simulator reads (wheel speeds, the e-stop): every one of them
+        until each has answered once (a step's answer lists every key its service declares, sent or not)."""
+        with self.acked:
+            present = participants - self.absent
+            if any(s not in self.acks for s in present):
+                return participants
+            return {s for s in present if any(self.node.subscribed(key) for key in self.acks[s].published)}
+
     def run_lockstep(self, stop: threading.Event) -> None:
         """Step, publish the clock with everything published so far, wait for every participant, apply their
-        commands in a fixed order, and again: the same course and seed give the same run."""
+        commands in a fixed order, and again: the same course and seed give the same run.
+
+        The next step's physics needs only the commands, so it runs as soon as the participants that send
+        commands (motion, the orchestrator) have finished the step, while the others (vision on a frame, say)
+        still work on it; its sensor messages wait at each receiver until the clock that counts them, and the
+        clock goes out once every participant has finished: what each step sees is the same as without the
+        overlap, message for message."""
         table, node = self.sim.settings, self.node
         node.lockstep = True  # commands are held for the step boundary
         alive = node.client().alive(timeout_s=1.0)
@@ -183,6 +198,8 @@ class SimulatorRunner:
         log.info("lockstep with %s (%g s steps)", ", ".join(sorted(participants)) or "nobody", table.lockstep_period_s)
         per_step = max(1, round(table.lockstep_period_s / self.sim.dt))
         merged: dict[str, int] = {}
+        stepped_ns: int | None = None
+        """The step whose clock went out last, its participants' answers not all in yet."""
         pace = Pace(self.speed, self.sim.t_s, mode=" (lockstep)")
         while not stop.is_set():
             if self.paused.is_set():
@@ -190,7 +207,9 @@ class SimulatorRunner:
                 self._drain()
                 pace.restart(self.sim.t_s)
                 continue
-            first = node.step_stats.steps < FIRST_STEPS
+            if stepped_ns is not None:
+                merged = self._await_acks(self._providers(participants), stepped_ns, stop)
+            first = node.step_stats.steps + (stepped_ns is not None) < FIRST_STEPS  # counting the step in progress
             settle(node.inbox, merged, node.subscribed, timeout_s=0.2 if first else 2.0, stop=stop,
                    stats=node.step_stats, what=f"commands at {self.sim.t_s:.2f} s", quiet=first)  # fmt: skip
             for deliver in node.inbox.take(merged):
@@ -198,15 +217,16 @@ class SimulatorRunner:
             self._drain()
             for _ in range(per_step):
                 self._step(with_clock=False)
+            if stepped_ns is not None:
+                merged = self._await_acks(participants, stepped_ns, stop)
+                node.step_stats.steps += 1
             published = dict(merged)
             merge_counts(published, node.published_counts())
-            t_ns = self.sim.t_ns
+            t_ns = stepped_ns = self.sim.t_ns
             self.publishers[keys.SIM_CLOCK.template].put(
                 Clock(header=Header(stamp_ns=t_ns), sim_time_ns=t_ns, speed=self.speed or 1000.0, lockstep=True,
                       published=published)
             )  # fmt: skip
-            merged = self._await_acks(participants, t_ns, stop)
-            node.step_stats.steps += 1
             pace.keep(self.sim.t_s, stop)
 
 

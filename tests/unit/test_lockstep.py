@@ -169,3 +169,39 @@ def test_a_signalled_wait_wakes_on_the_signal_and_still_sees_what_nobody_signall
     assert not wait_for(done.is_set, timeout_s=0.05, stop=stop, signal=signal), "the deadline still holds"
     stop.set()
     assert not wait_for(done.is_set, timeout_s=5.0, stop=stop, signal=signal), "... and so does stop"
+
+
+def test_the_next_steps_physics_waits_only_for_the_participants_that_send_commands() -> None:
+    """The simulator's overlap (services/simulator/node.py): whose step it must see finished before moving."""
+    from types import SimpleNamespace  # noqa: PLC0415
+
+    from schemas.base import Header  # noqa: PLC0415
+    from schemas.messages import StepDone  # noqa: PLC0415
+    from services.simulator.node import SimulatorRunner  # noqa: PLC0415
+
+    wanted = KeyFilter()
+    for spec in (keys.WHEEL_SPEEDS, keys.ESTOP):
+        wanted.add(spec.pattern(robot="bruce"))
+    runner = SimulatorRunner.__new__(SimulatorRunner)  # the selection alone: no session
+    runner.node, runner.acks, runner.absent, runner.acked = (
+        SimpleNamespace(subscribed=wanted),  # type: ignore[assignment]  # only its key filter is read
+        {},
+        set(),
+        threading.Condition(),
+    )
+    participants = {"motion", "vision", "orchestrator", "localization"}
+
+    def answer(service: str, *published: str) -> None:
+        runner.acks[service] = StepDone(
+            header=Header(stamp_ns=0), service=service, sim_time_ns=0, published=dict.fromkeys(published, 0)
+        )
+
+    condition = keys.CONDITION.key(robot="bruce", service="motion", name="route_done")
+    answer("motion", keys.WHEEL_SPEEDS.key(robot="bruce"), condition)
+    answer("vision", keys.TARGET.key(robot="bruce"))
+    assert runner._providers(participants) == participants, "until every one has answered once, all of them"
+    answer("orchestrator", keys.ESTOP.key(robot="bruce"), keys.FSM_STATE.key(robot="bruce"))
+    answer("localization", keys.POSE.key(robot="bruce"))
+    assert runner._providers(participants) == {"motion", "orchestrator"}
+    runner.absent.add("orchestrator")  # left out after a timeout: not waited for
+    assert runner._providers(participants) == {"motion"}
