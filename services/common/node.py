@@ -431,6 +431,7 @@ class Node:
             missing = [spec.template for spec in EVERY_TOPIC if not self.interface.may_subscribe(spec)]
             if missing:
                 raise ValueError(f"{self.name} taps every key but does not declare {', '.join(missing)}")
+
         def on_sample(sample: zenoh.Sample) -> None:
             name_callback_thread()
             callback(sample)
