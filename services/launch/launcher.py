@@ -116,11 +116,16 @@ class Running:
     reader: threading.Thread | None = None
 
 
-def process_cpu_s(pid: int) -> float:
-    """CPU time (user + system) process ``pid`` has used so far, s (Linux ``/proc``; OSError elsewhere)."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+def _stat_cpu_s(stat: Path) -> float:
+    """User plus system CPU time, s, in a ``/proc`` stat file (a process's or one thread's)."""
+    fields = stat.read_text().rsplit(")", 1)[1].split()
     ticks = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
     return (int(fields[11]) + int(fields[12])) / ticks
+
+
+def process_cpu_s(pid: int) -> float:
+    """CPU time (user + system) process ``pid`` has used so far, s (Linux ``/proc``; OSError elsewhere)."""
+    return _stat_cpu_s(Path(f"/proc/{pid}/stat"))
 
 
 ZENOH_RUNTIME = re.compile(r"(rx|tx|net|acc|app)-\d+")
@@ -131,16 +136,14 @@ def thread_cpu_s(pid: int) -> dict[str, float]:
     """CPU time (user + system) of process ``pid`` per thread name (``services/common/threads.py``), s:
     ``main`` the main thread (imports, settings, the timers), ``zenoh-runtime`` Zenoh's own threads,
     ``python`` any thread left unnamed (Linux ``/proc``; OSError elsewhere)."""
-    ticks = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
     out: dict[str, float] = {}
     for task in Path(f"/proc/{pid}/task").iterdir():
         try:
-            name = (task / "comm").read_text().strip()
-            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+            name, seconds = (task / "comm").read_text().strip(), _stat_cpu_s(task / "stat")
         except OSError:
             continue  # the thread ended meanwhile
         name = "main" if task.name == str(pid) else "zenoh-runtime" if ZENOH_RUNTIME.fullmatch(name) else name
-        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / ticks
+        out[name] = out.get(name, 0.0) + seconds
     return out
 
 
