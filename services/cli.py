@@ -23,7 +23,6 @@ from services.common.session import open_session
 from services.common.settings import DEFAULT_LOCATOR, ZenohMode, ZenohSettings
 from services.orchestrator.checker import Library, check
 from services.orchestrator.fsmfile import FsmFileError, read
-from services.orchestrator.graph import draw
 
 if TYPE_CHECKING:
     from services.launch.simrun import RunResult
@@ -1006,6 +1005,8 @@ def fsm_graph(
     output: Annotated[Path, typer.Option("-o", "--output", help="out.svg, out.png or out.dot")],
 ) -> None:
     """Draw the machine of FILE, like the paper's Fig. 5."""
+    from services.orchestrator.graph import draw  # noqa: PLC0415  # matplotlib: a second at every command's start
+
     try:
         draw(check(read(file)), output)
     except FsmFileError as error:

@@ -61,12 +61,19 @@ FULL_DISK = (
 
 
 def record(hub: Hub, path: Path, log: Path, limit_bytes: int | None = None) -> subprocess.Popen[bytes]:
-    """``magellan record`` into ``path``; with ``limit_bytes``, its writes past that size fail."""
+    """``magellan record`` into ``path``, once it records (it opens its file, then subscribes); with
+    ``limit_bytes``, its writes past that size fail."""
     command = [str(MAGELLAN), "record", "-o", str(path), "--connect", hub.endpoint]
     if limit_bytes:
         command = [sys.executable, "-c", FULL_DISK, str(limit_bytes), *command]
     with log.open("wb") as out:
-        return subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT)
+        recorder = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT)
+    deadline = time.monotonic() + 60  # its start-up (imports) takes seconds on a loaded machine
+    while not path.exists() and recorder.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert path.exists(), f"magellan record never opened {path}: {log.read_text()[-2000:]}"
+    time.sleep(1.0)  # its subscription reaches the router
+    return recorder
 
 
 def publish_poses(hub: Hub, count: int) -> None:
@@ -110,7 +117,6 @@ def a_prefix(seqs: list[int]) -> bool:
 def test_a_killed_recorder_leaves_what_it_wrote_readable_and_recover_finishes_it(hub: Hub, tmp_path: Path) -> None:
     cut = tmp_path / "cut.mcap"
     recorder = record(hub, cut, tmp_path / "record.log")
-    time.sleep(3.0)  # connected and subscribed
     publish_poses(hub, POSES)
     time.sleep(1.5)  # written, but for the open chunk
     assert stop(recorder, signal.SIGKILL) == -signal.SIGKILL
@@ -129,7 +135,6 @@ def test_a_full_disk_stops_the_recording_with_a_sentence_and_what_was_written_re
 ) -> None:
     cut, log, limit = tmp_path / "full.mcap", tmp_path / "record.log", 400_000
     recorder = record(hub, cut, log, limit_bytes=limit)
-    time.sleep(3.0)
     publish_poses(hub, 2 * POSES)
     time.sleep(1.5)
     alive = recorder.poll() is None
