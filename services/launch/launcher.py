@@ -29,7 +29,7 @@ import time
 from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO
+from typing import IO, TypeVar
 
 import zenoh
 
@@ -114,6 +114,9 @@ class Running:
     restarts: int = 0
     started_at: float = field(default_factory=time.monotonic)
     reader: threading.Thread | None = None
+
+
+T = TypeVar("T")
 
 
 def _stat_cpu_s(stat: Path) -> float:
@@ -315,20 +318,18 @@ class Launcher:
 
     def cpu_seconds(self) -> dict[str, float]:
         """CPU time (user + system) each running service has used so far (Linux ``/proc``; empty elsewhere)."""
-        out = {}
-        for name, running in self.running.items():
-            try:
-                out[name] = process_cpu_s(running.process.pid)
-            except (OSError, IndexError, ValueError):
-                continue
-        return out
+        return self._per_service(process_cpu_s)
 
     def thread_cpu_seconds(self) -> dict[str, dict[str, float]]:
         """Per running service, its CPU time so far per thread name (``thread_cpu_s``; empty elsewhere)."""
+        return self._per_service(thread_cpu_s)
+
+    def _per_service(self, read: Callable[[int], T]) -> dict[str, T]:
+        """``read`` of each running service's process id, those it cannot read (gone, not Linux) left out."""
         out = {}
         for name, running in self.running.items():
             try:
-                out[name] = thread_cpu_s(running.process.pid)
+                out[name] = read(running.process.pid)
             except (OSError, IndexError, ValueError):
                 continue
         return out
