@@ -40,6 +40,6 @@ services:
     ports: ["127.0.0.1:8765:8765"]
   simulator:
     image: magellan:latest
-    command: ["python", "-m", "services.simulator", "--mode", "client", "--connect", "tcp/router:7447", "--course", "/app/services/simulator/courses/robogames.toml", "--speed", "1", "--seed", "1", "--set", "simulator.lockstep=false"]
+    command: ["python", "-m", "services.simulator", "--mode", "client", "--connect", "tcp/router:7447", "--course", "/app/services/simulator/courses/robogames.toml", "--speed", "1", "--seed", "1", "--set", "simulator.lockstep=false", "--set", "simulator.fleet=[]"]
     restart: "no"
     depends_on: [router, orchestrator]

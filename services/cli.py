@@ -137,9 +137,12 @@ def sim(
     ] = (DEFAULT_LOCATOR),
     bridge: Annotated[bool, typer.Option(help="serve the run live to Foxglove (the bridge)")] = True,
     bridge_port: Annotated[int, typer.Option(help="the Foxglove bridge's WebSocket port (0: a free one)")] = 8765,
+    fleet: Annotated[
+        str, typer.Option(help="other robots in the same world, comma-separated names: each its own stack")
+    ] = "",
 ) -> None:
     """Run the simulated RoboMagellan course with every service as its own process; exit 0 if the destination
-    cone was touched."""
+    cone was touched (by every robot, with --fleet)."""
     import datetime  # noqa: PLC0415
 
     from schemas.files import FileError  # noqa: PLC0415
@@ -176,7 +179,8 @@ def sim(
         pace = _pace(speed, stepped=stepped)
         result = run_sim(chosen, speed=pace, seed=seed, timeout_s=timeout, run_dir=directory, profile=profile,
                          echo=echo if verbose else None, on_progress=None if as_json else show,
-                         lockstep=stepped, listen=listen, bridge_port=port)  # fmt: skip
+                         lockstep=stepped, listen=listen, bridge_port=port,
+                         fleet=[name.strip() for name in fleet.split(",") if name.strip()])  # fmt: skip
     except (EndpointTaken, FileError) as error:
         status_line.stop()
         errors.print(str(error), markup=False, highlight=False)
@@ -193,7 +197,8 @@ def sim(
         print(result_json(result))
     else:
         _print_run(result)
-    raise typer.Exit(0 if result.destination_touched else 1)
+    everyone = result.destination_touched and all(m["destination_touched"] for m in result.fleet.values())
+    raise typer.Exit(0 if everyone else 1)
 
 
 def _pace(speed: float | None, *, stepped: bool) -> float:
@@ -227,6 +232,11 @@ def _print_run(result: RunResult) -> None:
     )
     if result.recording_error:
         errors.print(f"[yellow]the recording is incomplete: {result.recording_error}[/yellow]")
+    for name, member in result.fleet.items():
+        touched = ", ".join(c["name"] for c in member["cones"] if c["touched"]) or "none"
+        score = "-" if member["score_s"] is None else f"{member['score_s']:.1f} s"
+        console.print(f"{name}: {member['final_state']}, touched {touched}, score {score}, "
+                      f"collisions {member['collisions']} (not recorded)")  # fmt: skip
 
 
 @app.command()

@@ -247,7 +247,8 @@ def write_systemd(profile: Profile, prefix: Path, output: Path, variables: dict[
 COMPOSE_ROUTER = "router"
 COMPOSE_PORT = 7447
 COMPOSE_VARIABLES = {"course": "/app/services/simulator/courses/robogames.toml", "speed": "1", "seed": "1",
-                     "lockstep": "false", "run_dir": "/var/lib/magellan", "bridge_port": "8765"}  # fmt: skip
+                     "lockstep": "false", "run_dir": "/var/lib/magellan", "bridge_port": "8765",
+                     "fleet": "[]"}  # fmt: skip
 
 
 def compose_text(profile: Profile) -> str:

@@ -42,7 +42,7 @@ from services.launch.profile import ROOT, Profile, ServiceSpec, expand
 
 log = logging.getLogger(__name__)
 
-DEFAULT_VARIABLES = {"lockstep": "false", "bridge_port": "8765"}
+DEFAULT_VARIABLES = {"lockstep": "false", "bridge_port": "8765", "fleet": "[]"}
 """Profile variables a caller may leave out."""
 
 COLOURS = ("cyan", "magenta", "green", "yellow", "blue", "red", "bright_cyan", "bright_magenta")
@@ -165,26 +165,33 @@ class Launcher:
         mode: ZenohMode = ZenohMode.PEER,
         include: Collection[str] = (),
         exclude: Collection[str] = (),
+        join: str | None = None,
     ) -> None:
         """``listen`` and ``mode``: the meeting point (default a peer on a free loopback port; a router on a
         routable address where services run on several hosts or network namespaces). ``include``: services
-        of the profile that are not enabled to start too; ``exclude``: services to leave out."""
+        of the profile that are not enabled to start too; ``exclude``: services to leave out. ``join``: the
+        meeting point of another launcher to join instead (another robot's stack beside the first, on the same
+        meeting point: this launcher and its services connect there and it listens nowhere)."""
         profile = profile.select(include=include, exclude=exclude)
         self.profile, self.run_dir = profile, run_dir
         self.variables = {"run_dir": str(run_dir.resolve()), **DEFAULT_VARIABLES, **variables, **_ports(profile)}
         self.robot = robot
         self.echo = echo
         run_dir.mkdir(parents=True, exist_ok=True)
-        if listen is None or re.fullmatch(r"tcp/127\.0\.0\.1:0", listen):
-            listen = f"tcp/127.0.0.1:{free_port()}"  # services must be told a port they can connect to
-        self.endpoint = listen
-        check_free(self.endpoint)
+        if join is not None:
+            self.endpoint = join
+        else:
+            if listen is None or re.fullmatch(r"tcp/127\.0\.0\.1:0", listen):
+                listen = f"tcp/127.0.0.1:{free_port()}"  # services must be told a port they can connect to
+            self.endpoint = listen
+            check_free(self.endpoint)
         if self.variables["bridge_port"] == "0":
             self.variables["bridge_port"] = str(free_port())
         if any(s.name == "bridge" for s in profile.services):
             check_free(f"tcp/127.0.0.1:{self.variables['bridge_port']}", what="the Foxglove bridge's port",
                        hint=BRIDGE_HINT)  # fmt: skip
-        self.session: zenoh.Session = open_session(ZenohSettings(mode=mode, listen=[self.endpoint], connect=[]))
+        joined = ([], [join]) if join else ([self.endpoint], [])
+        self.session: zenoh.Session = open_session(ZenohSettings(mode=mode, listen=joined[0], connect=joined[1]))
         self.client = ServiceClient(self.session, robot=robot, caller="launcher")
         self.running: dict[str, Running] = {}
         self.health_seen: dict[str, float] = {}

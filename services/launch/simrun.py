@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -83,9 +83,25 @@ class RunResult:
     """Services the launcher's health watchdog killed (silent for their ``watchdog_s``), in order."""
     late_health: dict[str, float] = field(default_factory=dict)
     """Per service, the longest silence of its health under the watchdog's limit (slow but alive), s."""
+    fleet: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Per other robot of the world (``run(fleet=...)``): its referee's result, final state and CPU per service
+    (``FleetMember``'s fields); this result's own fields are the first robot's."""
 
     def as_json(self) -> dict[str, Any]:
         return dict(self.__dict__)
+
+
+@dataclass
+class FleetMember:
+    """Another robot's part of a fleet run: its result, as ``RunResult.fleet`` holds it."""
+
+    destination_touched: bool
+    score_s: float | None
+    cones: list[dict[str, Any]]
+    collisions: int
+    final_state: str
+    cpu_s: dict[str, float]
+    startup_cpu_s: dict[str, float]
 
 
 def referee(launcher: Launcher, timeout_s: float = 10.0) -> RefereeReport:
@@ -122,7 +138,7 @@ def watch(session: zenoh.Session, robot: str, progress: RunProgress) -> list[Any
     ]
 
 
-def run(  # noqa: PLR0915  # the run from start to report, in the order it happens
+def run(  # noqa: PLR0912, PLR0915  # the run from start to report, in the order it happens
     course: Path,
     *,
     speed: float,
@@ -139,6 +155,7 @@ def run(  # noqa: PLR0915  # the run from start to report, in the order it happe
     listen: str | None = None,
     bridge_port: int | None = None,
     log_clock: Literal["sim", "wall"] | None = None,
+    fleet: Sequence[str] = (),
 ) -> RunResult:
     """One simulated run; the referee's result. ``launcher_options`` go to the ``Launcher`` (its meeting point);
     ``during`` is called with the launcher and the progress every 0.2 s of the run (fault injection).
@@ -148,12 +165,14 @@ def run(  # noqa: PLR0915  # the run from start to report, in the order it happe
     loopback port, so that runs can go side by side; ``magellan sim`` passes 7447). ``bridge_port``: the
     Foxglove bridge's port (0: a free one); None leaves the bridge out (evaluations, tests). ``log_clock``: the
     recording's log time (default the simulated clock when the services follow it; ``wall`` for an analysis of
-    wall-clock latencies, as the fault tests make)."""
+    wall-clock latencies, as the fault tests make). ``fleet``: other robots in the same simulated world, by name,
+    each its own stack (the profile without the simulator and the bridge) joining the same meeting point; the
+    run ends when every robot's FSM has finished (or the limits pass), and only the first robot is recorded."""
     course_model, _map = load_course(course)
     spec, _path = load_profile(profile) if not isinstance(profile, Profile) else (profile, None)
     lockstep = lockstep and steps_in_lockstep(spec)
     variables = {"course": str(course.resolve()), "speed": f"{speed:g}", "seed": str(seed),
-                 "lockstep": "true" if lockstep else "false"}  # fmt: skip
+                 "lockstep": "true" if lockstep else "false", "fleet": json.dumps(list(fleet))}  # fmt: skip
     with_bridge = bridge_port is not None and any(s.name == "bridge" for s in spec.services)
     if with_bridge:
         variables["bridge_port"] = str(bridge_port)
@@ -161,7 +180,14 @@ def run(  # noqa: PLR0915  # the run from start to report, in the order it happe
     options: dict[str, Any] = {"listen": listen, "exclude": () if with_bridge else bridge_of(spec),
                                **(launcher_options or {})}  # fmt: skip
     launcher = Launcher(spec, variables, run_dir, robot=robot, echo=echo, **options)
+    companions = {
+        name: Launcher(spec, variables, run_dir / name, robot=name, echo=echo, join=launcher.endpoint,
+                       exclude=("simulator", "bridge"))
+        for name in fleet
+    }  # fmt: skip
+    everyone = [launcher, *companions.values()]
     progress = RunProgress()
+    others = {name: RunProgress() for name in fleet}
     recorder: Recorder | None = None
     subscribers: list[Any] = []
     reason = "the mission finished"
@@ -173,23 +199,30 @@ def run(  # noqa: PLR0915  # the run from start to report, in the order it happe
         recorder = Recorder(launcher.session, run_dir / "run.mcap", robot=robot,
                             clock=log_clock or ("sim" if _follows_sim_clock(spec) else "wall"))  # fmt: skip
         subscribers = watch(launcher.session, robot, progress)
-        launcher.start(timeout_s=min(120.0, timeout_s))
+        for name, other in others.items():
+            subscribers += watch(launcher.session, name, other)
+        for each in reversed(everyone):  # the other robots' stacks up before the simulator that steps them
+            each.start(timeout_s=min(120.0, timeout_s))
         deadline = started + timeout_s
-        while progress.state == "-" and time.monotonic() < deadline:
-            launcher.supervise()
+        while any(p.state == "-" for p in (progress, *others.values())) and time.monotonic() < deadline:
+            for each in everyone:
+                each.supervise()
             time.sleep(0.1)
         startup_s, startup_cpu = time.monotonic() - started, launcher.cpu_seconds()
+        startup_others = {name: each.cpu_seconds() for name, each in companions.items()}
         if not lockstep:  # in lockstep the simulator presses start at a set simulated time
-            launcher.client.call("simulator", "press", {"button": "start"}, timeout_s=5.0)
+            for each in everyone:
+                each.client.call("simulator", "press", {"button": "start"}, timeout_s=5.0)
         while True:
-            launcher.supervise()
+            for each in everyone:
+                each.supervise()
             if on_progress:
                 on_progress(progress)
             if during:
                 during(launcher, progress)
             with progress.lock:
                 state, sim_t = progress.state, progress.sim_time_s
-            if state in FINAL_STATES:
+            if state in FINAL_STATES and all(p.state in FINAL_STATES for p in others.values()):
                 break
             if sim_t > course_model.time_limit_s:
                 reason = f"the course's time limit ({course_model.time_limit_s:g} s) passed"
@@ -200,12 +233,14 @@ def run(  # noqa: PLR0915  # the run from start to report, in the order it happe
             time.sleep(0.2)
         final = referee(launcher)
         cpu, cpu_threads = launcher.cpu_seconds(), launcher.thread_cpu_seconds()
+        members = {name: _member(each, others[name], startup_others[name]) for name, each in companions.items()}
     finally:
         for subscriber in subscribers:
             subscriber.undeclare()
         if recorder is not None:
             recorder.close()
-        launcher.stop()
+        for each in reversed(everyone):  # the meeting point's launcher last
+            each.stop()
     report = final or progress.referee
     assert recorder is not None
     return RunResult(
@@ -234,6 +269,21 @@ def run(  # noqa: PLR0915  # the run from start to report, in the order it happe
         restarts=launcher.restarts(),
         watchdog_kills=[name for name, _at in launcher.watchdog_kills],
         late_health=dict(launcher.late_health),
+        fleet={name: member.__dict__ for name, member in members.items()},
+    )
+
+
+def _member(launcher: Launcher, progress: RunProgress, startup_cpu: dict[str, float]) -> FleetMember:
+    """Another robot's result at a fleet run's end."""
+    report = referee(launcher)
+    return FleetMember(
+        destination_touched=report.destination_touched,
+        score_s=report.score_s,
+        cones=[c.model_dump(mode="json") for c in report.cones],
+        collisions=report.collisions,
+        final_state=progress.state,
+        cpu_s=launcher.cpu_seconds(),
+        startup_cpu_s=startup_cpu,
     )
 
 

@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 from schemas.base import Header
 from schemas.messages import CameraFrameHeader
 from services.simulator.looks import BASE_PLATE_M, Look, Prop
-from services.simulator.world import CONE_HEIGHT_M, World
+from services.simulator.world import CONE_HEIGHT_M, Rover, World
 
 NEAREST_LEAF_M = 0.5
 """Autumn leaves nearer the camera than this are not drawn (one would fill the frame)."""
@@ -37,6 +37,9 @@ CONE_BASE_WIDTH_M = 0.28
 CONE_TOP_WIDTH_M = 0.05
 WALL_HEIGHT_M = 1.5
 WALL_RGB = (120, 116, 108)
+ROVER_HEIGHT_M = 0.35
+"""Another rover's sides as a camera sees them (a fleet's rovers), m high."""
+ROVER_RGB = (52, 70, 96)
 DRAW_RANGE_M = 45.0
 NEAR_M = 0.15
 EXPOSURE_S = 1.0 / 30.0
@@ -87,8 +90,11 @@ class Renderer:
         noise_sigma: float,
         jpeg_quality: int,
         rng: np.random.Generator,
+        own: Rover | None = None,
     ) -> None:
+        """``own``: the rover this camera rides on; the world's other rovers are drawn where they are."""
         self.world, self.width, self.height = world, width_px, height_px
+        self.own = own
         self.fx = self.fy = fx_px
         self.cx, self.cy = width_px / 2.0, height_px / 2.0
         self.mount_height_m = mount_height_m
@@ -227,6 +233,15 @@ class Renderer:
                 if fa[0] < NEAR_M and fb[0] < NEAR_M:
                     continue
                 items.append((max(fa[0], fb[0]), partial(self._draw_face, image, mask, face, fa, fb, look)))
+        for rover in self.world.rovers:
+            if rover is self.own or math.dist(rover.pose()[:2], (px, py)) > DRAW_RANGE_M:
+                continue
+            ring = rover.corners()
+            for a, b in zip(ring, ring[1:] + ring[:1], strict=True):
+                fa, fb = self._to_camera(*a, pose), self._to_camera(*b, pose)
+                if fa[0] >= NEAR_M or fb[0] >= NEAR_M:
+                    face = Face(a, b, 0.0, ROVER_HEIGHT_M, ROVER_RGB)
+                    items.append((max(fa[0], fb[0]), partial(self._draw_face, image, mask, face, fa, fb, look)))
         for index, cone in enumerate(self.world.cones):
             forward, left = self._to_camera(cone.x_m, cone.y_m, pose)
             if NEAR_M < forward < DRAW_RANGE_M and abs(left) < forward * self.cx / self.fx + 1.0:

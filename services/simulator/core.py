@@ -6,6 +6,10 @@ Inputs (wheel-speed setpoints, e-stop, button presses) are method calls.
 Nothing here touches Zenoh or the wall clock, so the same course, seed and
 command sequence give the same trajectory (tests/unit/test_simulator.py).
 
+``Fleet`` puts several rovers in one world: each its own sensors, noise,
+speed loop and referee, the physics stepped once for all, so that they see
+and can hit each other.
+
 Per step: the executive level's speed controller (MRAC behind the watchdog
 and e-stop, ``services/executive``) turns setpoints into voltages; each
 side's Eq. 14 plant turns voltage into wheel speed (the terrain's
@@ -17,6 +21,7 @@ pymunk moves the rover and reports contacts; the referee keeps score.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -36,11 +41,13 @@ from services.simulator.camera import Renderer
 from services.simulator.referee import Referee
 from services.simulator.sensors import EncoderModel, GpsModel, ImuModel
 from services.simulator.settings import SimulatorTable
-from services.simulator.world import World
+from services.simulator.world import Rover, World
 
 BUTTON_HOLD_S = 0.5
 """A pressed button reads pressed for this long."""
 
+FLEET_SPACING_M = 1.5
+"""A fleet's rovers start side by side this far apart, the first on the course's start, the others to its left."""
 SCHEDULE_MAX_STEPS = 10_000
 """The outputs due per step are tabulated over the rates' common cycle when it is at most this long."""
 
@@ -54,7 +61,7 @@ class Output(NamedTuple):
 
 
 class Simulation:
-    """One simulated run of a course."""
+    """One simulated run of a course: one rover, in a world of its own or in a ``Fleet``'s."""
 
     def __init__(
         self,
@@ -64,16 +71,31 @@ class Simulation:
         geomap: GeoMap,
         *,
         camera: bool | None = None,
+        world: World | None = None,
+        name: str = "rover",
+        start: tuple[float, float, float] | None = None,
     ) -> None:
+        """``world``: a fleet's shared world (``Fleet``; then ``step`` is the fleet's); ``name`` the rover's in
+        it (what another rover's contacts call it); ``start`` its (x, y, yaw) (default the course's start)."""
         self.settings, self.rover, self.course = settings, rover, course
         plants = settings.plants
         self.dt = settings.physics_dt_s
         self.step_ns = round(self.dt * NS_PER_S)
         self.t_ns = 0
         self.steps = 0
-        seeds = np.random.SeedSequence(settings.seed).spawn(5)
+        self._own_world = world is None
+        self.world = World(course, geomap) if world is None else world
+        index = len(self.world.rovers)
+        # the first rover's draws are a lone run's; each other rover's noise streams its own
+        seeds = np.random.SeedSequence(settings.seed if index == 0 else [settings.seed, index]).spawn(5)
         rng_gps, rng_imu, rng_sonar, rng_camera, _spare = (np.random.default_rng(s) for s in seeds)
-        self.world = World(course, geomap, rover)
+        self.chassis: Rover = self.world.add_rover(rover, name=name, start=start)
+        if world is not None and self.world.blocked(self.chassis):
+            raise ValueError(f"rover {name!r} would start inside {', '.join(sorted(self.world.blocked(self.chassis)))}")
+        self._accel = 0.0
+        """The last step's commanded acceleration (what the IMU feels), m/s^2."""
+        self._from = self.chassis.pose()[:2]
+        """Where the last step began (the referee's distance)."""
         self.plants = (PlantParams(plants.left.h, plants.left.a), PlantParams(plants.right.h, plants.right.a))
         mrac = MracParams.for_drive(rover.drive)
         self.controller = SpeedController.create(ExecutiveParams.for_drive(rover.drive), mrac, mrac)
@@ -102,6 +124,7 @@ class Simulation:
                 noise_sigma=course.noise.camera_noise_sigma,
                 jpeg_quality=settings.jpeg_quality,
                 rng=rng_camera,
+                own=self.chassis,
             )
             if use_camera
             else None
@@ -168,7 +191,7 @@ class Simulation:
         """A new run on the same course: the rover back at the start and at rest, the referee's score cleared,
         the buttons released. Simulated time, the sensors' noise streams and the encoders' counts go on, as
         they would on a robot carried back to the start line."""
-        self.world.reset()
+        self.world.reset(self.chassis)
         self.phi, self.v_mps, self.omega_rps = [0.0, 0.0], 0.0, 0.0
         self.referee = Referee(self.course.mission, self.settings.knock_speed_mps)
         self.buttons_until = {"start": -1.0, "stop": -1.0}
@@ -178,15 +201,22 @@ class Simulation:
 
     def step(self) -> list[Output]:
         """Advance one physics step; the messages due at the new time."""
+        if not self._own_world:
+            raise RuntimeError("a fleet's rover steps with its fleet (Fleet.step)")
+        self.drive()
+        self.world.step(self.dt)
+        return self.sense()
+
+    def drive(self) -> None:
+        """The first half of a step: the speed loop and the plants; the rover's speeds set for the physics."""
         dt = self.dt
         if self.voltage_input is None:
             self.voltage = self.controller.update(self.t_ns, self.phi[0], self.phi[1], dt)
         else:
             self.voltage = self.voltage_input
         left, right = self.voltage
-        world = self.world
-        x0, y0, _ = world.pose()
-        friction, slip = world.terrain_at(x0, y0)
+        x0, y0, _ = self.chassis.pose()
+        friction, slip = self.world.terrain_at(x0, y0)
         plant_left, plant_right = self.plants
         if friction != 1.0:
             plant_left = PlantParams(plant_left.h, plant_left.a * friction)
@@ -202,12 +232,19 @@ class Simulation:
             wheel_radius_m=drive.wheel_radius_m,
             half_track_m=drive.half_track_m,
         )  # Eq. 2
-        accel = (v - self.v_mps) / dt
-        contacts = world.step(v, omega, dt)
-        x1, y1, yaw1 = world.pose()
-        vel = world.body.velocity
+        self._accel = (v - self.v_mps) / dt
+        self._from = (x0, y0)
+        self.chassis.drive(v, omega)
+
+    def sense(self) -> list[Output]:
+        """The second half of a step, after the physics: the referee, the messages due at the new time."""
+        chassis = self.chassis
+        contacts = chassis.contacts
+        x0, y0 = self._from
+        x1, y1, yaw1 = chassis.pose()
+        vel = chassis.body.velocity
         self.v_mps = float(vel.x * math.cos(yaw1) + vel.y * math.sin(yaw1))
-        self.omega_rps = float(world.body.angular_velocity)
+        self.omega_rps = float(chassis.body.angular_velocity)
         self.t_ns += self.step_ns
         self.steps += 1
         self.referee.observe(
@@ -217,7 +254,7 @@ class Simulation:
             impact_speed_mps=contacts.impact_speed_mps,
             travelled_m=math.hypot(x1 - x0, y1 - y0),
         )
-        return self._outputs(accel, (x1, y1, yaw1), (float(vel.x), float(vel.y)))
+        return self._outputs(self._accel, (x1, y1, yaw1), (float(vel.x), float(vel.y)))
 
     def _outputs(self, accel: float, pose: tuple[float, float, float], vel: tuple[float, float]) -> list[Output]:
         t_ns, t_s = self.t_ns, self.t_s
@@ -237,7 +274,10 @@ class Simulation:
             out.append(
                 Output(
                     keys.BUMPER,
-                    Bumper(header=Header(stamp_ns=t_ns, frame_id="base_link"), pressed=self.world.bumper_pressed()),
+                    Bumper(
+                        header=Header(stamp_ns=t_ns, frame_id="base_link"),
+                        pressed=self.world.bumper_pressed(self.chassis),
+                    ),
                 )
             )
         if "buttons" in due:
@@ -276,7 +316,7 @@ class Simulation:
 
     def _sonar(self, t_ns: int, x: float, y: float, yaw: float) -> Any:
         sonar = self.rover.sonar
-        if self.world.nothing_within(x, y, sonar.max_range_m + self._sonar_reach_m):
+        if self.world.nothing_within(self.chassis, x, y, sonar.max_range_m + self._sonar_reach_m):
             ranges = [sonar.max_range_m] * len(sonar.mounts)  # no echo within reach: every ray would miss
         else:
             ranges = [self._echo(mount, x, y, yaw) for mount in sonar.mounts]
@@ -292,7 +332,8 @@ class Simulation:
         c, s = math.cos(yaw), math.sin(yaw)
         ox, oy = x + mount.x_m * c - mount.y_m * s, y + mount.x_m * s + mount.y_m * c
         heading, spread = yaw + mount.yaw_rad, sonar.beam_width_rad / 3
-        distance = min(self.world.ray(ox, oy, heading + d, sonar.max_range_m) for d in (-spread, 0, spread))
+        rays = (self.world.ray(self.chassis, ox, oy, heading + d, sonar.max_range_m) for d in (-spread, 0, spread))
+        distance = min(rays)
         if distance < sonar.max_range_m:
             distance += float(self.sonar_rng.normal(0.0, self.course.noise.sonar_sigma_m))
         return min(sonar.max_range_m, max(sonar.min_range_m, distance))
@@ -309,7 +350,7 @@ class Simulation:
 
     def ground_truth(self) -> GroundTruth:
         """The true state now (simulation-only key)."""
-        x, y, yaw = self.world.pose()
+        x, y, yaw = self.chassis.pose()
         return GroundTruth(
             header=Header(stamp_ns=self.t_ns),
             position_m=Vector3(x=x, y=y),
@@ -318,7 +359,7 @@ class Simulation:
             yaw_rate_rps=self.omega_rps,
             left_wheel_rps=self.phi[0],
             right_wheel_rps=self.phi[1],
-            in_contact=sorted(self.world.touching)[:256],
+            in_contact=sorted(self.chassis.touching)[:256],
             collisions=self.referee.collisions,
             cones_touched=sorted(self.referee.touched_at_s)[:64],
             motors_held=self.motors_held(),
@@ -330,3 +371,42 @@ class Simulation:
         if self.voltage_input is not None:
             return self.voltage_input == (0.0, 0.0)
         return self.controller.stopped(self.t_ns)
+
+
+class Fleet:
+    """Several rovers in one world, by name: each a ``Simulation`` (its own sensors and noise, speed loop,
+    referee, camera that sees the others), the physics stepped once for all. The first rover's run is what a
+    lone ``Simulation`` of the course would give while the others keep out of its way."""
+
+    def __init__(
+        self,
+        settings: SimulatorTable,
+        rover: RobotDescription,
+        course: Course,
+        geomap: GeoMap,
+        names: Sequence[str],
+        *,
+        camera: bool | None = None,
+        spacing_m: float = FLEET_SPACING_M,
+    ) -> None:
+        if not names or len(set(names)) != len(names):
+            raise ValueError(f"a fleet needs distinct rover names, not {list(names)}")
+        self.world = World(course, geomap)
+        self.dt = settings.physics_dt_s
+        start = course.start
+        left = (-math.sin(start.yaw_rad), math.cos(start.yaw_rad))
+        self.members: dict[str, Simulation] = {
+            name: Simulation(
+                settings, rover, course, geomap, camera=camera, world=self.world, name=name,
+                start=(start.x_m + k * spacing_m * left[0], start.y_m + k * spacing_m * left[1], start.yaw_rad),
+            )
+            for k, name in enumerate(names)
+        }  # fmt: skip
+
+    def step(self) -> dict[str, list[Output]]:
+        """Advance every rover one physics step; each one's messages due at the new time."""
+        members = self.members.values()
+        for sim in members:
+            sim.drive()
+        self.world.step(self.dt)
+        return {name: sim.sense() for name, sim in self.members.items()}

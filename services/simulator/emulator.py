@@ -362,7 +362,7 @@ class HardwareEmulator:
             spec = output.spec
             if spec is keys.WHEELS and self.motor.connected:
                 left, right = output.message.left_ticks, output.message.right_ticks
-                self.motor.send(Odometry(board_us, left, right, self.sim.world.bumper_pressed()))
+                self.motor.send(Odometry(board_us, left, right, self.sim.world.bumper_pressed(self.sim.chassis)))
             elif spec is keys.IMU and self.sensor.connected:
                 self.sensor.send(imu_frame(output.message, board_us))
             elif spec is keys.SONAR and self.sensor.connected:

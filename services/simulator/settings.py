@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Self
+from typing import Annotated, Self
 
-from pydantic import Field, model_validator
+from pydantic import Field, StringConstraints, model_validator
 
+from schemas.base import NAME_PATTERN
 from services.common.settings import CommonSettings, Section
 
 COURSES = Path(__file__).parent / "courses"
@@ -68,6 +69,12 @@ class SimulatorTable(Section):
     press_start_at_s: float | None = Field(
         default=None, ge=0.0, le=3600.0, description="Press start at this simulated time (in lockstep: 1 s when unset)."
     )
+    fleet: list[Annotated[str, StringConstraints(pattern=NAME_PATTERN)]] = Field(
+        default=[],
+        max_length=7,
+        description="Other robots in the same world, by name (each its keys magellan/<name>/..., its stack its own "
+        "on the same meeting point): they start side by side to the left of the course's start, 1.5 m apart.",
+    )
     plants: Plants = Field(default_factory=Plants)
     jpeg_quality: int = Field(default=80, ge=10, le=100, description="Camera frames' JPEG quality.")
     rates: SimRates = Field(default_factory=SimRates)
@@ -79,8 +86,20 @@ class SimulatorTable(Section):
             raise ValueError(f"a {fastest:g} Hz stream needs physics_dt_s <= {1 / fastest:g}")
         return self
 
+    @model_validator(mode="after")
+    def _fleet_names_differ(self) -> Self:
+        if len(set(self.fleet)) != len(self.fleet):
+            raise ValueError(f"fleet names repeat: {self.fleet}")
+        return self
+
 
 class SimulatorSettings(CommonSettings):
     """Settings of ``magellan run simulator``."""
 
     simulator: SimulatorTable = Field(default_factory=SimulatorTable)
+
+    @model_validator(mode="after")
+    def _fleet_is_other_robots(self) -> Self:
+        if self.robot in self.simulator.fleet:
+            raise ValueError(f"simulator.fleet names this simulator's own robot {self.robot!r}: list the others")
+        return self

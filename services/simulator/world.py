@@ -1,9 +1,10 @@
-"""The simulated world: map walls, hidden obstacles, cones, terrain and the rover, in pymunk.
+"""The simulated world: map walls, hidden obstacles, cones, terrain and the rovers, in pymunk.
 
 Top-down 2-D rigid bodies in the course ENU frame (metres, x east, y
-north). The rover is a dynamic box whose velocity is set every step from the
+north). A rover is a dynamic box whose velocity is set every step from the
 wheel speeds by Eq. 2 (with the terrain's slip), so pymunk only resolves
-contacts: a wall stops the rover, a cone is touched. Map walls come from the
+contacts: a wall stops the rover, a cone is touched, two rovers that meet
+collide (a fleet shares one world: ``core.Fleet``). Map walls come from the
 contours of the map image's obstacle pixels, so the simulator and the
 planner see the same map.
 """
@@ -86,19 +87,53 @@ def _polygon_contains(vertices: list[tuple[float, float]], x: float, y: float) -
     return inside
 
 
-class World:
-    """pymunk space with the course and the rover."""
+@dataclass
+class Rover:
+    """One rover's rigid bodies in the world: the box body, its front contact bar, and the kinematic control
+    body its wheels drive it through; what it touched during the last step and touches now."""
 
-    def __init__(self, course: Course, geomap: GeoMap, rover: RobotDescription) -> None:
+    name: str
+    start: tuple[float, float, float]
+    """Where it stands at a (re)start: (x, y, yaw), ENU."""
+    body: pymunk.Body
+    hull: pymunk.Poly
+    bar: pymunk.Poly
+    control: pymunk.Body
+    filter: pymunk.ShapeFilter
+    """Its own shapes' group: what its sonar and bumper do not see."""
+    contacts: Contacts = field(default_factory=Contacts)
+    touching: set[str] = field(default_factory=set)
+    """Names of everything the rover touches now."""
+    last_touch_s: dict[str, float] = field(default_factory=dict)
+
+    def pose(self) -> tuple[float, float, float]:
+        """True (x, y, yaw) of the rover's centre, ENU."""
+        x, y = self.body.position
+        return float(x), float(y), float(self.body.angle)
+
+    def corners(self) -> list[tuple[float, float]]:
+        """Its hull's outline now, ENU (what another rover's camera draws)."""
+        return [(float(p.x), float(p.y)) for p in (self.body.local_to_world(v) for v in self.hull.get_vertices())]
+
+    def drive(self, v_mps: float, omega_rps: float) -> None:
+        """Drive at body speeds (v, omega) during the next step."""
+        if self.contacts.cones or self.contacts.obstacles:
+            self.contacts = Contacts()  # the last step's, read by now; an empty one serves again
+        angle = self.body.angle
+        self.control.velocity = (v_mps * math.cos(angle), v_mps * math.sin(angle))
+        self.control.angular_velocity = omega_rps
+
+
+class World:
+    """pymunk space with the course and its rovers (``add_rover``; one stepped space for all)."""
+
+    def __init__(self, course: Course, geomap: GeoMap) -> None:
         self.course, self.geomap = course, geomap
-        body, bumper = rover.body, rover.bumper
         self.space = pymunk.Space()
         self.space.iterations = 10
-        self.contacts = Contacts()
-        self.touching: set[str] = set()
-        """Names of everything the rover touches now."""
+        self.rovers: list[Rover] = []
+        self._rover_of: dict[int, Rover] = {}
         self.now_s = 0.0
-        self._last_touch_s: dict[str, float] = {}
         self._names: dict[int, str] = {}
         self.walls = map_walls(geomap)
         for outline in self.walls:
@@ -117,40 +152,49 @@ class World:
         self._terrain_polygons: list[tuple[list[tuple[float, float]], TerrainPatch]] = [
             ([(v.x_m, v.y_m) for v in patch.vertices], patch) for patch in course.terrain
         ]
-        moment = pymunk.moment_for_box(body.mass_kg, (body.length_m, body.width_m))
-        self.body = pymunk.Body(body.mass_kg, moment)
-        self.body.position = (course.start.x_m, course.start.y_m)
-        self.body.angle = course.start.yaw_rad
-        self.hull = pymunk.Poly.create_box(self.body, (body.length_m, body.width_m), radius=0.01)
-        self.hull.collision_type, self.hull.friction = ROBOT, 0.6
-        half, side = body.length_m / 2, body.width_m / 2
-        inner, outer = half - bumper.inset_m, half + bumper.reach_m
-        self.bar = pymunk.Poly(self.body, [(inner, -side), (outer, -side), (outer, side), (inner, side)])
-        self.bar.sensor = True
-        # the contact bar is part of the rover: what it touches, the rover touched (a cone pressed by the bar
-        # is touched even if the hull stops a few centimetres short of it)
-        self.bar.collision_type = ROBOT
-        self.space.add(self.body, self.hull, self.bar)
-        # The wheels drive the body through a kinematic control body (pymunk's tank pattern): the
-        # joints make the body follow the commanded velocity with at most the traction force, so
-        # an obstacle stops the rover instead of being driven through.
-        self.control = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
-        self.control.position = self.body.position
-        traction_n = TRACTION_G * body.mass_kg * 9.81
-        self.pivot = pymunk.PivotJoint(self.control, self.body, (0, 0), (0, 0))
-        self.pivot.max_bias, self.pivot.max_force = 0.0, traction_n
-        self.gear = pymunk.GearJoint(self.control, self.body, 0.0, 1.0)
-        self.gear.error_bias, self.gear.max_bias, self.gear.max_force = (
-            0.0,
-            0.0,
-            traction_n * rover.drive.half_track_m * 4,
-        )
-        self.space.add(self.control, self.pivot, self.gear)
-        self._robot_filter = pymunk.ShapeFilter(group=1)
-        self.hull.filter = self.bar.filter = self._robot_filter
         self.space.on_collision(ROBOT, CONE, begin=self._on_cone, separate=self._on_separate)
         self.space.on_collision(ROBOT, OBSTACLE, begin=self._on_obstacle, separate=self._on_separate)
         self.space.on_collision(ROBOT, WALL, begin=self._on_obstacle, separate=self._on_separate)
+        self.space.on_collision(ROBOT, ROBOT, begin=self._on_rovers, separate=self._on_rovers_apart)
+
+    def add_rover(self, rover: RobotDescription, *, name: str = "rover", start: tuple[float, float, float] | None = None
+                  ) -> Rover:  # fmt: skip
+        """Put a rover in the world at ``start`` (x, y, yaw; default the course's start); its bodies.
+
+        The rover is a dynamic box whose velocity follows the commanded one through a kinematic control body
+        (pymunk's tank pattern): the joints make the body follow with at most the traction force, so an
+        obstacle, or another rover, stops it instead of being driven through."""
+        body, bumper = rover.body, rover.bumper
+        if start is None:
+            start = (self.course.start.x_m, self.course.start.y_m, self.course.start.yaw_rad)
+        moment = pymunk.moment_for_box(body.mass_kg, (body.length_m, body.width_m))
+        chassis = pymunk.Body(body.mass_kg, moment)
+        chassis.position, chassis.angle = start[:2], start[2]
+        hull = pymunk.Poly.create_box(chassis, (body.length_m, body.width_m), radius=0.01)
+        hull.collision_type, hull.friction = ROBOT, 0.6
+        half, side = body.length_m / 2, body.width_m / 2
+        inner, outer = half - bumper.inset_m, half + bumper.reach_m
+        bar = pymunk.Poly(chassis, [(inner, -side), (outer, -side), (outer, side), (inner, side)])
+        bar.sensor = True
+        # the contact bar is part of the rover: what it touches, the rover touched (a cone pressed by the bar
+        # is touched even if the hull stops a few centimetres short of it)
+        bar.collision_type = ROBOT
+        self.space.add(chassis, hull, bar)
+        control = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+        control.position, control.angle = chassis.position, chassis.angle
+        traction_n = TRACTION_G * body.mass_kg * 9.81
+        pivot = pymunk.PivotJoint(control, chassis, (0, 0), (0, 0))
+        pivot.max_bias, pivot.max_force = 0.0, traction_n
+        gear = pymunk.GearJoint(control, chassis, 0.0, 1.0)
+        gear.error_bias, gear.max_bias, gear.max_force = 0.0, 0.0, traction_n * rover.drive.half_track_m * 4
+        self.space.add(control, pivot, gear)
+        group = pymunk.ShapeFilter(group=len(self.rovers) + 1)  # a rover's own shapes never collide
+        hull.filter = bar.filter = group
+        out = Rover(name, start, chassis, hull, bar, control, group)
+        self.rovers.append(out)
+        self._rover_of.update({id(hull): out, id(bar): out})
+        self._names.update({id(hull): name, id(bar): name})
+        return out
 
     def _add_outline(self, outline: list[tuple[float, float]], kind: int, name: str) -> None:
         for a, b in zip(outline, outline[1:] + outline[:1], strict=True):
@@ -186,46 +230,58 @@ class World:
                 self._add_outline(outline, OBSTACLE, item.name)
         self.obstacles.append(Obstacle(item.name, outline, item.height_m, item.colour_rgb))
 
-    def _other(self, arbiter: pymunk.Arbiter) -> str:
-        return self._names.get(id(arbiter.shapes[1]), "map")
+    def _pair(self, arbiter: pymunk.Arbiter) -> tuple[Rover, str]:
+        first, second = arbiter.shapes
+        rover = self._rover_of.get(id(first))
+        if rover is None:  # pymunk's separate callbacks may give the pair either way round
+            rover, second = self._rover_of[id(second)], first
+        return rover, self._names.get(id(second), "map")
 
     def _on_cone(self, arbiter: pymunk.Arbiter, _space: pymunk.Space, _data: object) -> None:
-        name = self._other(arbiter)
-        self.contacts.cones.add(name)
-        self.contacts.impact_speed_mps[name] = abs(self.body.velocity.length)
-        self.touching.add(name)
+        rover, name = self._pair(arbiter)
+        rover.contacts.cones.add(name)
+        rover.contacts.impact_speed_mps[name] = abs(rover.body.velocity.length)
+        rover.touching.add(name)
 
     def _on_obstacle(self, arbiter: pymunk.Arbiter, _space: pymunk.Space, _data: object) -> None:
-        name = self._other(arbiter)
+        self._collide(*self._pair(arbiter))
+
+    def _collide(self, rover: Rover, name: str) -> None:
         # scraping along an obstacle (contacts that break and re-form) is one collision
-        if name not in self.touching and self.now_s - self._last_touch_s.get(name, -1e9) > COLLISION_DEBOUNCE_S:
-            self.contacts.obstacles.add(name)
-        self.touching.add(name)
-        self._last_touch_s[name] = self.now_s
+        if name not in rover.touching and self.now_s - rover.last_touch_s.get(name, -1e9) > COLLISION_DEBOUNCE_S:
+            rover.contacts.obstacles.add(name)
+        rover.touching.add(name)
+        rover.last_touch_s[name] = self.now_s
 
     def _on_separate(self, arbiter: pymunk.Arbiter, _space: pymunk.Space, _data: object) -> None:
-        name = self._other(arbiter)
-        self.touching.discard(name)
-        self._last_touch_s[name] = self.now_s
+        rover, name = self._pair(arbiter)
+        rover.touching.discard(name)
+        rover.last_touch_s[name] = self.now_s
 
-    def reset(self) -> None:
-        """The rover back on the course's start, at rest, touching nothing (a new run in the same world: the
-        team carries the robot back to the start line)."""
-        start = self.course.start
-        for body in (self.body, self.control):
-            body.position = (start.x_m, start.y_m)
-            body.angle = start.yaw_rad
+    def _on_rovers(self, arbiter: pymunk.Arbiter, _space: pymunk.Space, _data: object) -> None:
+        """Two rovers met: a collision for each (with the other's name)."""
+        a, b = (self._rover_of[id(shape)] for shape in arbiter.shapes)
+        self._collide(a, b.name)
+        self._collide(b, a.name)
+
+    def _on_rovers_apart(self, arbiter: pymunk.Arbiter, _space: pymunk.Space, _data: object) -> None:
+        a, b = (self._rover_of[id(shape)] for shape in arbiter.shapes)
+        for rover, name in ((a, b.name), (b, a.name)):
+            rover.touching.discard(name)
+            rover.last_touch_s[name] = self.now_s
+
+    def reset(self, rover: Rover) -> None:
+        """The rover back on its start, at rest, touching nothing (a new run in the same world: the team
+        carries the robot back to the start line)."""
+        x, y, yaw = rover.start
+        for body in (rover.body, rover.control):
+            body.position, body.angle = (x, y), yaw
             body.velocity, body.angular_velocity = (0.0, 0.0), 0.0
-        self.space.reindex_shapes_for_body(self.body)
-        self.contacts, self.touching = Contacts(), set()
-        self._last_touch_s.clear()
+        self.space.reindex_shapes_for_body(rover.body)
+        rover.contacts, rover.touching = Contacts(), set()
+        rover.last_touch_s.clear()
 
     # ------------------------------------------------------------------ queries
-
-    def pose(self) -> tuple[float, float, float]:
-        """True (x, y, yaw) of the rover's centre, ENU."""
-        x, y = self.body.position
-        return float(x), float(y), float(self.body.angle)
 
     def terrain_at(self, x: float, y: float) -> tuple[float, float]:
         """(friction, slip) of the ground under a point; the last matching patch wins."""
@@ -235,33 +291,35 @@ class World:
                 friction, slip = patch.friction, patch.slip
         return friction, slip
 
-    def ray(self, x: float, y: float, angle: float, max_range_m: float) -> float:
-        """Distance along a ray to the first shape other than the rover, or ``max_range_m``."""
+    def ray(self, rover: Rover, x: float, y: float, angle: float, max_range_m: float) -> float:
+        """Distance along a ray to the first shape other than ``rover``'s own, or ``max_range_m``."""
         end = (x + max_range_m * math.cos(angle), y + max_range_m * math.sin(angle))
-        hit = self.space.segment_query_first((x, y), end, 0.0, self._robot_filter)
+        hit = self.space.segment_query_first((x, y), end, 0.0, rover.filter)
         return max_range_m if hit is None else float(hit.alpha * max_range_m)
 
-    def nothing_within(self, x: float, y: float, reach_m: float) -> bool:
-        """Whether no shape other than the rover's has its bounding box within ``reach_m`` of (x, y) on
+    def nothing_within(self, rover: Rover, x: float, y: float, reach_m: float) -> bool:
+        """Whether no shape other than ``rover``'s has its bounding box within ``reach_m`` of (x, y) on
         either axis: every ray from there shorter than that misses (a cheap test before casting them)."""
         box = pymunk.BB(x - reach_m, y - reach_m, x + reach_m, y + reach_m)
-        return not self.space.bb_query(box, self._robot_filter)
+        return not self.space.bb_query(box, rover.filter)
 
-    def bumper_pressed(self) -> bool:
-        """Whether anything overlaps the front contact bar."""
+    def blocked(self, rover: Rover) -> set[str]:
+        """Names of what overlaps ``rover``'s hull now (nothing, where a rover may be put)."""
+        return {
+            self._names.get(id(info.shape), "map")
+            for info in self.space.shape_query(rover.hull)
+            if info.shape is not None and info.shape.body is not rover.body and not info.shape.sensor
+        }
+
+    def bumper_pressed(self, rover: Rover) -> bool:
+        """Whether anything overlaps ``rover``'s front contact bar."""
         return any(
-            info.shape is not None and info.shape.body is not self.body for info in self.space.shape_query(self.bar)
+            info.shape is not None and info.shape.body is not rover.body for info in self.space.shape_query(rover.bar)
         )
 
     # ------------------------------------------------------------------ motion
 
-    def step(self, v_mps: float, omega_rps: float, dt: float) -> Contacts:
-        """Drive the rover at body speeds (v, omega) for ``dt`` s; what it touched."""
-        if self.contacts.cones or self.contacts.obstacles:
-            self.contacts = Contacts()  # the last step's, read by now; an empty one serves again
+    def step(self, dt: float) -> None:
+        """Move every rover for ``dt`` s at the speeds its ``drive`` set; what each touched is its ``contacts``."""
         self.now_s += dt
-        angle = self.body.angle
-        self.control.velocity = (v_mps * math.cos(angle), v_mps * math.sin(angle))
-        self.control.angular_velocity = omega_rps
         self.space.step(dt)
-        return self.contacts

@@ -64,7 +64,7 @@ class Frames:
         self.worlds = []
         for name in COURSE_FILES:
             course, geomap = load_course(COURSES / name)
-            world = World(course, geomap, rover)
+            world = World(course, geomap)
             renderer = Renderer(
                 world, width_px=camera.width_px, height_px=camera.height_px,
                 fx_px=camera.fx_px, mount_height_m=camera.height_m, lighting="day", noise_sigma=3.0,

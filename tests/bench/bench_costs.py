@@ -12,6 +12,8 @@ Run: ``make bench`` or ``.venv/bin/python tests/bench/bench_costs.py [--only pla
   holds fewer than all of them (its first drop).
 - **camera**: the whole stack's CPU per simulated second (after its start-up, a fixed cost) against the camera's
   rate (``magellan sim`` in lockstep on the open field at 5, 10 and 15 frames a second).
+- **fleet**: two robots in one simulated world on one meeting point against one (``magellan sim --fleet``, in
+  lockstep on the open field): wall time, CPU per simulated second of the stacks and of the simulator, cones.
 
 Figures go to stdout as tables; the curves to ``--png`` (default ``docs/costs.png``). The last figures and how
 to read them: docs/performance.md.
@@ -191,6 +193,31 @@ def publish(rate: float, seconds: float, endpoint: str) -> int:
     return count
 
 
+def fleet_curve(sizes: list[int]) -> list[tuple[float, ...]]:
+    """(robots, wall s, sim s, CPU ms per simulated second of everything, of the simulator, destinations touched)
+    per fleet size, after start-up."""
+    rows: list[tuple[float, ...]] = []
+    course = ROOT / "services" / "simulator" / "courses" / "open_field.toml"
+    for size in sizes:
+        others = ",".join(f"robot{k}" for k in range(1, size))
+        print(f"  fleet: magellan sim, open field, {size} robot(s) in one world ...", file=sys.stderr, flush=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            done = subprocess.run(
+                [str(Path(sys.executable).with_name("magellan")), "sim", "--json", "--no-bridge", "--course",
+                 str(course), "--listen", "tcp/127.0.0.1:0", "--fleet", others, "--run-dir", str(Path(tmp) / "run")],
+                cwd=ROOT, capture_output=True, text=True, timeout=1800,
+            )  # fmt: skip
+        result = json.loads(done.stdout.strip().splitlines()[-1])
+        stacks = [(result["cpu_s"], result["startup_cpu_s"], result["destination_touched"])]
+        stacks += [(m["cpu_s"], m["startup_cpu_s"], m["destination_touched"]) for m in result["fleet"].values()]
+        after = [{name: cpu[name] - startup.get(name, 0.0) for name in cpu} for cpu, startup, _ in stacks]
+        sim_s = result["sim_time_s"]
+        total = sum(sum(each.values()) for each in after)
+        rows.append((size, result["wall_s"], sim_s, 1e3 * total / sim_s, 1e3 * after[0]["simulator"] / sim_s,
+                     sum(touched for *_, touched in stacks)))  # fmt: skip
+    return rows
+
+
 def camera_curve(rates: list[float]) -> list[tuple[float, ...]]:
     """(camera Hz, wall s, sim s, CPU ms per simulated second of the whole stack, of vision) per camera rate."""
     rows: list[tuple[float, ...]] = []
@@ -213,7 +240,7 @@ def camera_curve(rates: list[float]) -> list[tuple[float, ...]]:
     return rows
 
 
-SIMULATOR_SETTINGS = 'settings = { "simulator.lockstep" = "{lockstep}" }'
+SIMULATOR_SETTINGS = 'settings = { "simulator.lockstep" = "{lockstep}", "simulator.fleet" = "{fleet}" }'
 """The simulator's settings line in deploy/sim.toml (the launcher passes no MAGELLAN_ variables on)."""
 
 
@@ -232,7 +259,7 @@ def draw(curves: dict[str, list[tuple[float, ...]]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # noqa: PLC0415
 
-    panels = [name for name in ("sizes", "legs", "recorder", "camera") if curves.get(name)]
+    panels = [name for name in ("sizes", "legs", "recorder", "camera", "fleet") if curves.get(name)]
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.6), squeeze=False)
     for ax, name in zip(axes[0], panels, strict=True):
         rows = np.array(curves[name], dtype=float)
@@ -247,6 +274,11 @@ def draw(curves: dict[str, list[tuple[float, ...]]], path: Path) -> None:
             ax.plot(rows[:, 0], rows[:, 2] / rows[:, 1] * 100, "o-", label="recorded %")
             ax.plot(rows[:, 0], rows[:, 3], "s-", label="recorder CPU %")
             ax.set(xlabel="poses per second", ylabel="%", title="recorder vs message rate", xscale="log")
+        elif name == "fleet":
+            ax.plot(rows[:, 0], rows[:, 3], "o-", label="every process")
+            ax.plot(rows[:, 0], rows[:, 4], "s-", label="the simulator")
+            ax.set(xlabel="robots in the world", ylabel="CPU ms per simulated s", title="CPU vs robots")
+            ax.set_xticks(rows[:, 0])
         else:
             ax.plot(rows[:, 0], rows[:, 3], "o-", label="whole stack")
             ax.plot(rows[:, 0], rows[:, 4], "s-", label="vision")
@@ -262,11 +294,12 @@ def draw(curves: dict[str, list[tuple[float, ...]]], path: Path) -> None:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--only", default="planner,recorder,camera", help="comma-separated curves")
+    parser.add_argument("--only", default="planner,recorder,camera,fleet", help="comma-separated curves")
     parser.add_argument("--png", type=Path, default=ROOT / "docs" / "costs.png")
     parser.add_argument("--rates", default="500,1000,2000,4000,8000,16000,32000", help="recorder rates, Hz")
     parser.add_argument("--seconds", type=float, default=4.0, help="recorder: seconds per rate")
     parser.add_argument("--camera-rates", default="5,10,15")
+    parser.add_argument("--fleet-sizes", default="1,2", help="robots in the world, run after run")
     parser.add_argument("--publish", type=float, help=argparse.SUPPRESS)
     parser.add_argument("--endpoint", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -299,6 +332,12 @@ def main() -> int:
         print(f"{'camera Hz':>9s} {'wall s':>7s} {'sim s':>6s} {'stack CPU ms/sim s':>19s} {'vision':>7s}")
         for rate, wall, sim_s, stack, vision in curves["camera"]:
             print(f"{rate:9.0f} {wall:7.1f} {sim_s:6.1f} {stack:19.1f} {vision:7.1f}")
+    if "fleet" in only:
+        curves["fleet"] = fleet_curve([int(n) for n in args.fleet_sizes.split(",")])
+        print("bench_costs: magellan sim in lockstep on the open field, robots in one world on one meeting point")
+        print(f"{'robots':>6s} {'wall s':>7s} {'sim s':>6s} {'CPU ms/sim s':>13s} {'simulator':>10s} {'touched':>8s}")
+        for size, wall, sim_s, total, simulator, touched in curves["fleet"]:
+            print(f"{size:6.0f} {wall:7.1f} {sim_s:6.1f} {total:13.1f} {simulator:10.1f} {touched:5.0f}/{size:.0f}")
     draw(curves, args.png)
     print(f"curves drawn to {args.png}")
     return 0

@@ -16,8 +16,9 @@ import pytest
 from schemas import keys
 from schemas.base import Header
 from schemas.files import Course, load_file
-from schemas.messages import EStop, GroundTruth, RefereeReport
+from schemas.messages import EStop, GroundTruth, RefereeReport, WheelSpeedCommand
 from schemas.robot import RobotDescription
+from services.common.client import ServiceClient
 from services.common.codec import decode, encode
 from services.common.geomap import enu_to_geodetic
 from services.simulator.settings import COURSES
@@ -194,3 +195,56 @@ def test_a_scripted_contact_is_scored_by_the_referee(hub: Hub, tmp_path: Path) -
         assert status["referee"]["destination_touched"] is True  # type: ignore[call-overload]
     finally:
         driver.close()
+
+
+def test_a_fleet_shares_one_world_each_robot_on_its_own_keys_and_actions(hub: Hub) -> None:
+    """``--fleet alice``: one simulator process steps bruce and alice in one world; each robot's stack talks to
+    it on its own keys (its commands move only its rover) and actions, as if it had a simulator of its own."""
+    hub.start("services.simulator", "--course", str(OPEN_FIELD), "--speed", SPEED, "--fleet", "alice",
+              name="simulator")  # fmt: skip
+    hub.wait_alive("simulator", timeout_s=30)
+    alice = ServiceClient(hub.session, robot="alice", caller="test")
+    wait_for(lambda: "simulator" in alice.alive(timeout_s=0.5), timeout_s=15, what="alice's simulator alive")
+    stop = threading.Event()
+
+    def drive_alice() -> None:
+        key = keys.WHEEL_SPEEDS.key(robot="alice")
+        while not stop.is_set():
+            hub.session.put(key, encode(WheelSpeedCommand(header=Header(stamp_ns=0), left_rps=8.0, right_rps=8.0)))
+            stop.wait(0.02)
+
+    driver = threading.Thread(target=drive_alice, daemon=True)
+    with (
+        hub.collect(keys.GROUND_TRUTH.key(robot="bruce")) as bruce,
+        hub.collect(keys.GROUND_TRUTH.key(robot="alice")) as theirs,
+    ):
+        wait_for(lambda: bruce and theirs, timeout_s=10, what="both robots' ground truth")
+        driver.start()
+        try:
+            wait_for(lambda: truths(theirs[-1:])[0].velocity_body_mps.x > 0.5, timeout_s=20, what="alice cruising")
+            assert alice.call("simulator", "press", {"button": "start"}).result["button"] == "start"
+            wait_for(lambda: decode_status(alice)["referee"]["distance_m"] > 1.0, timeout_s=20, what="alice scored")
+        finally:
+            stop.set()
+            driver.join(timeout=2)
+    first_b, last_b, first_a, last_a = (truths(s)[i] for s in (bruce, theirs) for i in (0, -1))
+    assert math.dist(point(first_b), point(last_b)) < 0.01, "bruce got no commands: he stays"
+    assert math.dist(point(first_a), point(last_a)) > 1.0, "alice drove"
+    assert math.dist(point(first_a), point(first_b)) == pytest.approx(1.5, abs=0.01), "side by side at the start"
+    assert decode_status(hub.client)["referee"]["distance_m"] == 0.0, "bruce's referee never started"
+
+
+def point(truth: GroundTruth) -> tuple[float, float]:
+    return truth.position_m.x, truth.position_m.y
+
+
+def decode_status(client: ServiceClient) -> dict[str, Any]:
+    status: dict[str, Any] = client.call("simulator", "status").result
+    return status
+
+
+def test_a_fleet_naming_the_simulators_own_robot_is_refused(hub: Hub) -> None:
+    service = hub.start("services.simulator", "--course", str(OPEN_FIELD), "--fleet", f"alice,{hub.robot}",
+                        name="simulator")  # fmt: skip
+    assert service.process.wait(timeout=60) == 2
+    assert "simulator.fleet names this simulator's own robot" in service.log_path.read_text()

@@ -177,31 +177,31 @@ def test_the_next_steps_physics_waits_only_for_the_participants_that_send_comman
 
     from schemas.base import Header  # noqa: PLC0415
     from schemas.messages import StepDone  # noqa: PLC0415
-    from services.simulator.node import SimulatorRunner  # noqa: PLC0415
+    from services.simulator.node import Lane  # noqa: PLC0415
 
     wanted = KeyFilter()
     for spec in (keys.WHEEL_SPEEDS, keys.ESTOP):
         wanted.add(spec.pattern(robot="bruce"))
-    runner = SimulatorRunner.__new__(SimulatorRunner)  # the selection alone: no session
-    runner.node, runner.acks, runner.absent, runner.acked = (
+    lane = Lane.__new__(Lane)  # the selection alone: no session
+    lane.node, lane.acks, lane.absent, lane.acked = (
         SimpleNamespace(subscribed=wanted),  # type: ignore[assignment]  # only its key filter is read
         {},
         set(),
         threading.Condition(),
     )
-    participants = {"motion", "vision", "orchestrator", "localization"}
+    participants = lane.participants = {"motion", "vision", "orchestrator", "localization"}
 
     def answer(service: str, *published: str) -> None:
-        runner.acks[service] = StepDone(
+        lane.acks[service] = StepDone(
             header=Header(stamp_ns=0), service=service, sim_time_ns=0, published=dict.fromkeys(published, 0)
         )
 
     condition = keys.CONDITION.key(robot="bruce", service="motion", name="route_done")
     answer("motion", keys.WHEEL_SPEEDS.key(robot="bruce"), condition)
     answer("vision", keys.TARGET.key(robot="bruce"))
-    assert runner._providers(participants) == participants, "until every one has answered once, all of them"
+    assert lane.providers() == participants, "until every one has answered once, all of them"
     answer("orchestrator", keys.ESTOP.key(robot="bruce"), keys.FSM_STATE.key(robot="bruce"))
     answer("localization", keys.POSE.key(robot="bruce"))
-    assert runner._providers(participants) == {"motion", "orchestrator"}
-    runner.absent.add("orchestrator")  # left out after a timeout: not waited for
-    assert runner._providers(participants) == {"motion"}
+    assert lane.providers() == {"motion", "orchestrator"}
+    lane.absent.add("orchestrator")  # left out after a timeout: not waited for
+    assert lane.providers() == {"motion"}

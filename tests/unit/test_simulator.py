@@ -16,7 +16,7 @@ from schemas.files import Course, GpsJump, GpsOutage
 from schemas.robot import RobotDescription
 from services.common.codec import decode, encode
 from services.common.geomap import geodetic_to_enu, load_course
-from services.simulator.core import Simulation
+from services.simulator.core import Fleet, Simulation
 from services.simulator.settings import COURSES, SimulatorTable
 
 OPEN_FIELD = COURSES / "open_field.toml"
@@ -40,18 +40,18 @@ def drive(sim: Simulation, left: float, right: float, seconds: float) -> list:
 def test_straight_and_turning_motion_follow_eq2() -> None:
     sim = make()
     drive(sim, 8.0, 8.0, 5.0)  # settle at 8 rad/s per wheel
-    x0, y0, yaw0 = sim.world.pose()
+    x0, y0, yaw0 = sim.chassis.pose()
     drive(sim, 8.0, 8.0, 2.0)
-    x1, y1, _ = sim.world.pose()
+    x1, y1, _ = sim.chassis.pose()
     r = sim.rover.drive.wheel_radius_m
     truth = sim.ground_truth()
     v = r / 2 * (truth.left_wheel_rps + truth.right_wheel_rps)
     assert math.hypot(x1 - x0, y1 - y0) == pytest.approx(v * 2.0, rel=0.01)
     assert math.atan2(y1 - y0, x1 - x0) == pytest.approx(yaw0, abs=0.01)
     drive(sim, 4.0, 8.0, 5.0)
-    _, _, yaw_a = sim.world.pose()
+    _, _, yaw_a = sim.chassis.pose()
     drive(sim, 4.0, 8.0, 1.0)
-    _, _, yaw_b = sim.world.pose()
+    _, _, yaw_b = sim.chassis.pose()
     b = sim.rover.drive.half_track_m
     truth = sim.ground_truth()
     omega = r / (2 * b) * (truth.right_wheel_rps - truth.left_wheel_rps)  # Eq. 2, third row
@@ -69,14 +69,14 @@ def test_same_seed_and_commands_give_the_same_run() -> None:
             for output in sim.step():
                 if output.spec is keys.GPS:
                     trace.append((output.message.latitude_deg, output.message.longitude_deg))
-            trace.append(sim.world.pose())
+            trace.append(sim.chassis.pose())
         runs.append(trace)
     assert runs[0] == runs[1]
     other = make(seed=8)
     for k in range(800):
         other.command(6.0 + 2.0 * math.sin(k / 50), 6.0 - 2.0 * math.sin(k / 70))
         other.step()
-    assert other.world.pose() == runs[0][-1], "the trajectory does not depend on sensor noise"
+    assert other.chassis.pose() == runs[0][-1], "the trajectory does not depend on sensor noise"
 
 
 def test_every_stream_comes_at_its_rate() -> None:
@@ -121,7 +121,7 @@ def test_gps_noise_outages_and_jumps() -> None:
         for output in sim.step():
             if output.spec is keys.GPS:
                 x, y = geodetic_to_enu(output.message.latitude_deg, output.message.longitude_deg, sim.course.origin)
-                tx, ty, _ = sim.world.pose()
+                tx, ty, _ = sim.chassis.pose()
                 t = output.message.header.stamp_ns / 1e9
                 times.append(t)
                 (jumped if 20.0 <= t < 22.0 else errors).append(
@@ -151,7 +151,7 @@ def test_imu_measures_yaw_rate_gravity_and_heading() -> None:
     assert imu.linear_acceleration_mps2.y == pytest.approx(sim.v_mps * sim.omega_rps, rel=1e-3)
     declination = math.radians(sim.course.magnetic_declination_deg)
     heading = math.atan2(imu.magnetic_field_t.y, imu.magnetic_field_t.x)  # direction of magnetic north, body frame
-    _, _, yaw = sim.world.pose()
+    _, _, yaw = sim.chassis.pose()
     expected = math.pi / 2 - declination - yaw
     assert math.remainder(heading - expected, 2 * math.pi) == pytest.approx(0.0, abs=0.02)
 
@@ -187,22 +187,22 @@ def test_the_sonar_shortcut_in_the_open_reads_what_casting_every_ray_reads(monke
         b = [o.message.ranges_m for o in slow.step() if o.spec is keys.SONAR]
         assert a == b
         echoes += any(r < fast.rover.sonar.max_range_m for scan in a for r in scan)
-        x, y, _ = fast.world.pose()
-        skipped += bool(a) and fast.world.nothing_within(x, y, fast.rover.sonar.max_range_m + 0.5)
+        x, y, _ = fast.chassis.pose()
+        skipped += bool(a) and fast.world.nothing_within(fast.chassis, x, y, fast.rover.sonar.max_range_m + 0.5)
     assert skipped > 0, "the drive passes through open ground"
     assert echoes > 0, "... and near walls or obstacles"
-    assert fast.world.pose() == slow.world.pose()
+    assert fast.chassis.pose() == slow.chassis.pose()
 
 
 def test_referee_scores_a_scripted_contact(tmp_path) -> None:
     sim = make()
     course = sim.course
-    start = sim.world.pose()
+    start = sim.chassis.pose()
     bonus = next(c for c in sim.world.cones if c.cone.name == "bonus")
     # put the rover 2 m short of the bonus cone, facing it, and press start
     heading = math.atan2(bonus.y_m - start[1], bonus.x_m - start[0])
-    sim.world.body.position = (bonus.x_m - 2.0 * math.cos(heading), bonus.y_m - 2.0 * math.sin(heading))
-    sim.world.body.angle = heading
+    sim.chassis.body.position = (bonus.x_m - 2.0 * math.cos(heading), bonus.y_m - 2.0 * math.sin(heading))
+    sim.chassis.body.angle = heading
     sim.press("start")
     drive(sim, 6.0, 6.0, 5.0)
     report = sim.referee.report(stamp_ns=sim.t_ns, t_s=sim.t_s)
@@ -210,8 +210,8 @@ def test_referee_scores_a_scripted_contact(tmp_path) -> None:
     assert cone.touched and not cone.knocked and 1.0 < (cone.touched_at_s or 0) < 5.0
     assert report.score_s is None and not report.destination_touched and report.running
     goal = next(c for c in sim.world.cones if c.cone.name == "finish")
-    sim.world.body.position = (goal.x_m - 1.0, goal.y_m)
-    sim.world.body.angle = 0.0
+    sim.chassis.body.position = (goal.x_m - 1.0, goal.y_m)
+    sim.chassis.body.angle = 0.0
     t_goal = sim.t_s
     drive(sim, 6.0, 6.0, 3.0)
     report = sim.referee.report(stamp_ns=sim.t_ns, t_s=sim.t_s)
@@ -229,11 +229,11 @@ def test_collisions_and_knocked_cones_are_recorded() -> None:
     report = sim.referee.report(stamp_ns=sim.t_ns, t_s=sim.t_s)
     assert report.collisions == 1 and report.collided_with == ["trailer"]
     assert "trailer" in sim.ground_truth().in_contact
-    assert sim.world.pose()[0] < 17.0, "the trailer stops the rover"
+    assert sim.chassis.pose()[0] < 17.0, "the trailer stops the rover"
     fast = make()
     goal = next(c for c in fast.world.cones if c.cone.name == "finish")
-    fast.world.body.position = (goal.x_m - 6.0, goal.y_m)
-    fast.world.body.angle = 0.0
+    fast.chassis.body.position = (goal.x_m - 6.0, goal.y_m)
+    fast.chassis.body.angle = 0.0
     fast.press("start")
     drive(fast, 20.0, 20.0, 5.0)
     result = next(c for c in fast.referee.report(stamp_ns=0, t_s=fast.t_s).cones if c.name == "finish")
@@ -242,14 +242,14 @@ def test_collisions_and_knocked_cones_are_recorded() -> None:
 
 def test_reset_carries_the_rover_back_to_the_start_and_clears_the_referee() -> None:
     sim = make(COURSES / "hidden_obstacle.toml")
-    start = sim.world.pose()
+    start = sim.chassis.pose()
     sim.press("start")
     drive(sim, 20.0, 20.0, 12.0)  # into the trailer: a collision, the rover stopped against it
-    assert sim.referee.collisions == 1 and "trailer" in sim.world.touching
+    assert sim.referee.collisions == 1 and "trailer" in sim.chassis.touching
     before_s = sim.t_s
     sim.reset()
-    assert sim.world.pose() == pytest.approx(start)
-    assert sim.world.touching == set() and sim.v_mps == 0.0 and sim.phi == [0.0, 0.0]
+    assert sim.chassis.pose() == pytest.approx(start)
+    assert sim.chassis.touching == set() and sim.v_mps == 0.0 and sim.phi == [0.0, 0.0]
     report = sim.referee.report(stamp_ns=sim.t_ns, t_s=sim.t_s)
     assert report.collisions == 0 and not report.destination_touched and report.elapsed_s == 0.0
     assert sim.t_s == before_s, "simulated time goes on"
@@ -263,8 +263,8 @@ def test_reset_carries_the_rover_back_to_the_start_and_clears_the_referee() -> N
 def test_camera_renders_an_orange_cone_ahead() -> None:
     sim = make(camera=True)
     goal = next(c for c in sim.world.cones if c.cone.name == "finish")
-    sim.world.body.position = (goal.x_m - 6.0, goal.y_m)
-    sim.world.body.angle = 0.0
+    sim.chassis.body.position = (goal.x_m - 6.0, goal.y_m)
+    sim.chassis.body.angle = 0.0
     frames = [o for o in drive(sim, 0.0, 0.0, 0.3) if o.spec is keys.CAMERA]
     image = cv2.imdecode(np.frombuffer(frames[-1].jpeg, np.uint8), cv2.IMREAD_COLOR)
     assert image.shape == (480, 640, 3)
@@ -296,7 +296,7 @@ def test_every_shipped_course_loads_and_runs() -> None:
         sim = make(COURSES / f"{name}.toml", camera=True)
         drive(sim, 3.0, 3.0, 0.5)
         assert isinstance(sim.course, Course)
-        assert not sim.world.touching, f"{name}: the start pose is free"
+        assert not sim.chassis.touching, f"{name}: the start pose is free"
 
 
 def test_every_message_the_simulator_puts_out_is_valid_on_the_wire() -> None:
@@ -311,3 +311,75 @@ def test_every_message_the_simulator_puts_out_is_valid_on_the_wire() -> None:
         kinds[output.spec.template] += 1
     assert {keys.IMU.template, keys.WHEELS.template, keys.GROUND_TRUTH.template, keys.BUMPER.template,
             keys.BUTTONS.template, keys.SIM_CLOCK.template, keys.CAMERA.template} <= set(kinds)  # fmt: skip
+
+
+# ---------------------------------------------------------------------- fleets: several rovers in one world
+
+
+def fleet(names: tuple[str, ...] = ("bruce", "alice"), *, camera: bool = False, **kwargs) -> Fleet:
+    course, geomap = load_course(OPEN_FIELD)
+    return Fleet(SimulatorTable(seed=1, camera=camera), RobotDescription(), course, geomap, names, **kwargs)
+
+
+def test_a_fleet_of_one_runs_as_a_lone_simulation_message_for_message() -> None:
+    lone, one = make(camera=True), fleet(("bruce",), camera=True)
+    member = one.members["bruce"]
+    for k in range(300):
+        lone.command(4.0 + k % 3, 5.0)
+        member.command(4.0 + k % 3, 5.0)
+        a, b = lone.step(), one.step()["bruce"]
+        assert [encode(o.message) for o in a] == [encode(o.message) for o in b] and [o.jpeg for o in a] == [
+            o.jpeg for o in b
+        ]
+    assert lone.chassis.pose() == member.chassis.pose()
+
+
+def test_a_fleets_rovers_start_side_by_side_with_noise_of_their_own_and_step_together() -> None:
+    two = fleet()
+    bruce, alice = two.members["bruce"], two.members["alice"]
+    (bx, by, yaw), (ax, ay, _) = bruce.chassis.pose(), alice.chassis.pose()
+    assert math.hypot(ax - bx, ay - by) == pytest.approx(1.5)
+    assert (ax - bx) * -math.sin(yaw) + (ay - by) * math.cos(yaw) == pytest.approx(1.5), "to the start's left"
+    with pytest.raises(RuntimeError, match="fleet"):
+        bruce.step()
+    imu = {name: [] for name in two.members}
+    for _ in range(100):
+        for name, outputs in two.step().items():
+            imu[name] += [o.message for o in outputs if o.spec is keys.IMU]
+    assert bruce.t_ns == alice.t_ns == 100 * bruce.step_ns
+    assert len(imu["bruce"]) == len(imu["alice"]) == 100
+    assert [m.angular_velocity_rps.z for m in imu["bruce"]] != [m.angular_velocity_rps.z for m in imu["alice"]]
+    with pytest.raises(ValueError, match="distinct"):
+        fleet(("bruce", "bruce"))
+    with pytest.raises(ValueError, match="start inside"):
+        fleet(spacing_m=0.2)  # the second rover on top of the first
+
+
+def test_a_fleets_rovers_see_each_other_and_collide() -> None:
+    two = fleet(camera=True, spacing_m=3.0)
+    bruce, alice = two.members["bruce"], two.members["alice"]
+    x, y, yaw = bruce.chassis.pose()
+    ahead = (x + 2.5 * math.cos(yaw), y + 2.5 * math.sin(yaw))
+    alice.chassis.body.position, alice.chassis.control.position = ahead, ahead  # across bruce's path
+    alice.chassis.body.angle = alice.chassis.control.angle = yaw + math.pi / 2
+    two.world.space.reindex_shapes_for_body(alice.chassis.body)
+    bruce.press("start")
+    alice.press("start")
+    sonar, frames = [], []
+    for _ in range(round(6.0 / bruce.dt)):
+        bruce.command(6.0, 6.0)
+        outputs = two.step()["bruce"]
+        sonar += [o.message for o in outputs if o.spec is keys.SONAR]
+        frames += [o.jpeg for o in outputs if o.spec is keys.CAMERA]
+    front = [scan.ranges_m[3] for scan in sonar]
+    assert front[0] < 2.5 and min(front) < 0.6, "bruce's sonar hears alice"
+    assert bruce.referee.collisions == 1 and alice.referee.collisions == 1, "one collision, counted by both"
+    assert bruce.referee.collided_with == ["alice"] and alice.referee.collided_with == ["bruce"]
+    assert bruce.chassis.pose()[0] - x < 2.5, "alice stops bruce"
+    image = cv2.imdecode(np.frombuffer(frames[0], np.uint8), cv2.IMREAD_COLOR)
+    lone = make(camera=True)
+    lone.chassis.body.position = (x, y)
+    empty = cv2.imdecode(np.frombuffer(next(o for o in drive(lone, 0, 0, 0.1) if o.spec is keys.CAMERA).jpeg,
+                                       np.uint8), cv2.IMREAD_COLOR)  # fmt: skip
+    differs = np.abs(image.astype(int) - empty.astype(int)).sum(axis=2) > 60
+    assert differs[240:, 200:440].mean() > 0.2, "alice fills the lower middle of bruce's first frame"

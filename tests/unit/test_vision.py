@@ -282,7 +282,7 @@ def test_calibration_fits_robustly_and_round_trips(tmp_path) -> None:
 def test_the_tracker_on_a_rendered_frame_sequence_follows_the_cone_then_resets_when_it_is_gone() -> None:
     course, geomap = load_course(COURSES / "open_field.toml")
     robot = RobotDescription()
-    world = World(course, geomap, robot)
+    world = World(course, geomap)
     renderer = Renderer(world, width_px=640, height_px=480, fx_px=robot.camera.fx_px,
                         mount_height_m=robot.camera.height_m, lighting="day", noise_sigma=3.0, jpeg_quality=80,
                         rng=np.random.default_rng(4))  # fmt: skip

@@ -184,7 +184,7 @@ def test_random_looks_cover_the_conditions_and_the_plain_look_is_the_simulators(
 def test_eval_runs_the_tracker_over_a_sequence_searching_its_region_of_interest() -> None:
     course, geomap = load_course(COURSES / "open_field.toml")
     robot = RobotDescription()
-    renderer = Renderer(World(course, geomap, robot), width_px=640, height_px=480, fx_px=robot.camera.fx_px,
+    renderer = Renderer(World(course, geomap), width_px=640, height_px=480, fx_px=robot.camera.fx_px,
                         mount_height_m=robot.camera.height_m, lighting="day", noise_sigma=3.0, jpeg_quality=80,
                         rng=np.random.default_rng(4))  # fmt: skip
     camera = camera_of(renderer)
