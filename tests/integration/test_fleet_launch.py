@@ -44,7 +44,7 @@ def test_a_second_robots_launcher_joins_the_first_meeting_point_and_reaches_the_
         finally:
             subscriber.undeclare()
         status = second.client.call("simulator", "status", timeout_s=5.0).result
-        assert status["course"] == "open_field"  # type: ignore[call-overload]
+        assert status["course"] == "open_field"
         assert (tmp_path / "alice" / "motion.log").exists() and not (tmp_path / "alice" / "simulator.log").exists()
     finally:
         if second is not None:
