@@ -803,6 +803,26 @@ def vision_eval(
     console.print(f"contact sheet of {tiles} misses and false cones (paper): {out}")
 
 
+def _fit_second_look(images: list[Any], table: Any, camera: Any) -> Any:
+    """The second look's model fitted on ``images`` (``calibrate.fit_verifier``), or None (said why) when they
+    cannot fit one: the rest of the calibration still holds."""
+    from rich.progress import Progress as Bar  # noqa: PLC0415
+
+    from services.vision import calibrate  # noqa: PLC0415
+
+    try:
+        with Bar(console=errors, transient=True) as bar:
+            task = bar.add_task("the second look's candidates", total=len(images))
+            x, y, origin = calibrate.verifier_samples(
+                images, table, camera, progress=lambda done: bar.update(task, completed=done)
+            )
+        with console.status(f"fitting the second look on {len(y)} candidates ..."):
+            return calibrate.fit_verifier(x, y, origin)
+    except ValueError as error:
+        errors.print(f"[yellow]the second look is not fitted ({error}); the file keeps the shipped one[/yellow]")
+        return None
+
+
 @vision_app.command("calibrate")
 def vision_calibrate(
     folders: Annotated[
@@ -811,13 +831,15 @@ def vision_calibrate(
     output: Annotated[Path, typer.Option("-o", "--output", help="calibration file to write")] = Path(
         "vision-calibration.toml"
     ),
-    rendered: Annotated[int, typer.Option(help="rendered tuning frames to add (default: 600 without folders)")] = -1,
+    rendered: Annotated[int, typer.Option(help="rendered tuning frames to add (default: 1500 without folders)")] = -1,
     samples: Annotated[Path | None, typer.Option(help="CSV of prior_m,true_m[,whole] for the distance fit")] = None,
     colour: Annotated[bool, typer.Option(help="fit the colour bounds (off: keep the shipped ones)")] = True,
+    second_look: Annotated[bool, typer.Option(help="fit the second look's model (off: keep the shipped one)")] = True,
     fx: Annotated[float | None, typer.Option(help="focal length, pixels, for images without intrinsics")] = None,
     category: Annotated[str | None, typer.Option(help="the cone category's name (default: found)")] = None,
 ) -> None:
-    """Fit Algorithm 1's colour bounds and Eq. 26's distance correction from labelled photos; write the file."""
+    """Fit Algorithm 1's colour bounds, the second look's model and Eq. 26's distance correction from labelled
+    photos; write the file."""
     from rich.progress import Progress as Bar  # noqa: PLC0415
 
     from schemas.files import FileError  # noqa: PLC0415
@@ -827,7 +849,7 @@ def vision_calibrate(
     from services.vision.settings import VisionTable  # noqa: PLC0415
 
     folders = folders or []
-    count = rendered if rendered >= 0 else (0 if folders or samples else 600)
+    count = rendered if rendered >= 0 else (0 if folders or samples else 1500)
     try:
         images = [image for s in _load_sets(folders, category) for image in s.images]
         if count:
@@ -848,6 +870,9 @@ def vision_calibrate(
                 )
             figures = (share_in, share_out)
             table = table.model_copy(update={"similarity": similarity})
+        verifier = _fit_second_look(images, table, camera) if second_look and images else None
+        if verifier is not None:
+            table = table.model_copy(update={"verifier": verifier})
         if samples is not None:
             pairs = calibrate.pairs_from_csv(samples)
         else:
@@ -861,7 +886,13 @@ def vision_calibrate(
         errors.print(f"[red]{error}[/red]")
         raise typer.Exit(1) from None
     found = calibrate.Calibration(
-        fitted.coefficients, fitted.body_coefficients, fitted.samples, fitted.mean_relative_error, similarity, figures
+        fitted.coefficients,
+        fitted.body_coefficients,
+        fitted.samples,
+        fitted.mean_relative_error,
+        similarity,
+        figures,
+        verifier,
     )
     calibrate.write(output, found)
     if similarity is not None:
@@ -871,6 +902,8 @@ def vision_calibrate(
         console.print(
             f"{100 * figures[0]:.1f} % of cone pixels and {100 * figures[1]:.2f} % of background pixels above t_g"
         )
+    if verifier is not None:
+        console.print(f"second look: fitted, threshold {verifier.threshold:.2f}")
     console.print(
         f"{found.samples} distance pairs: whole cone {found.coefficients}, body {found.body_coefficients}; "
         f"mean relative error {100 * found.mean_relative_error:.1f} %; wrote {output}"

@@ -17,6 +17,14 @@ sets are one source among others):
   mean of the shares of cone pixels above t_h (seeds) and above t_g (grown),
   each cone weighing the same, less ``BACKGROUND_WEIGHT`` times the share of
   background pixels above t_g.
+- **The second look** (``verify.py``): the detector with the new colours
+  is run on every image; each candidate it would look at again is a sample,
+  a cone where it covers a labelled cone at least half visible (IoU 0.5), the
+  background where it is far from every one (IoU under 0.25), and each
+  labelled cone's own box, jittered twice, is one more cone. A logistic model
+  is fitted on all of them; its threshold is the score that lets
+  ``FALSE_BUDGET`` background candidates a frame through, each scored by a
+  model fitted without its fifth of the images (five-fold).
 - **Distance** (the quadratic that corrects Eq. 26's a priori distance, as
   the paper regressed it): the detector with the new colours and no
   correction is run on the labelled cones with a distance; each match gives
@@ -43,10 +51,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from schemas.files import FileError
+from services.vision import verify
 from services.vision.detector import Detector, PinholeCamera
 from services.vision.evaluate import COUNT_VISIBLE, MATCH_IOU, iou
 from services.vision.labels import LabelledImage
-from services.vision.settings import Bounds, Similarity, VisionTable
+from services.vision.settings import Bounds, Similarity, VerifierModel, VisionTable
 
 MIN_CONE_PX = 8
 """Cones shorter than this (px) give no colour samples: their pixels are mostly edge."""
@@ -78,6 +87,8 @@ class Calibration:
     """Fitted colour bounds (None: the file keeps the detector's)."""
     colour_figures: tuple[float, float] = (math.nan, math.nan)
     """Share of cone pixels and of background pixels above t_g with the fitted bounds."""
+    verifier: VerifierModel | None = None
+    """The second look's fitted model (None: the file keeps the detector's)."""
 
 
 Pair = tuple[float, float, bool]
@@ -249,6 +260,71 @@ def _similarity(bounds: NDArray[np.float64]) -> Similarity:
     return Similarity(L=channels[0], a=channels[1], b=channels[2])
 
 
+FOLDS = 5
+POSITIVE_IOU = 0.5
+NEGATIVE_IOU = 0.25
+JITTER = (0.08, 0.06, 0.08)
+"""The labelled boxes' jitter: sigma of the shift (of the width, of the height) and of the log of the size."""
+
+
+def verifier_samples(
+    images: Iterable[LabelledImage], table: VisionTable, camera: Callable[[LabelledImage], PinholeCamera],
+    *, progress: Callable[[int], None] | None = None,
+) -> tuple[NDArray[np.float32], NDArray[np.int64], NDArray[np.int64]]:  # fmt: skip
+    """(features, 1 for a cone and 0 for background, the image each came from) of the second look's candidates
+    and the jittered labelled cones; images without the camera's height give none."""
+    detector = Detector(table.model_copy(update={"second_look": False}))
+    rows: list[NDArray[np.float32]] = []
+    labels: list[int] = []
+    origin: list[int] = []
+    for n, image in enumerate(images):
+        cam = image.camera or camera(image)
+        if cam.mount_height_m is None:
+            continue
+        search = detector.search(image.image(), cam)
+        rng = np.random.default_rng([n, 17])
+        cones = [c for c in image.cones if not c.ignore and c.visible >= COUNT_VISIBLE]
+        boxes: list[tuple[verify.Box, int]] = []
+        for box, _forward in detector.candidates(search):
+            best = max((iou(box, c.box) for c in image.cones), default=0.0)
+            good = max((iou(box, c.box) for c in cones), default=0.0)
+            if good >= POSITIVE_IOU:
+                boxes.append((box, 1))
+            elif best < NEGATIVE_IOU:
+                boxes.append((box, 0))
+        for cone in cones:
+            x, y, w, h = cone.box
+            for _ in range(2):
+                shift_x, shift_y, size = rng.normal(0.0, 1.0, 3) * JITTER
+                boxes.append(((x + shift_x * w, y + shift_y * h, w * math.exp(size), h * math.exp(size)), 1))
+        for box, label in boxes:
+            features = detector.features(search, box)
+            if features is not None:
+                rows.append(features)
+                labels.append(label)
+                origin.append(n)
+        if progress is not None:
+            progress(n + 1)
+    if not rows:
+        raise ValueError("no image with the camera's height (mount_height_m): the second look cannot be fitted")
+    return np.stack(rows), np.asarray(labels, np.int64), np.asarray(origin, np.int64)
+
+
+def fit_verifier(features: NDArray[np.float32], labels: NDArray[np.int64], origin: NDArray[np.int64]) -> VerifierModel:
+    """The second look's model and threshold (module docstring): the threshold from the background candidates
+    of every fifth of the images, each scored by a model fitted on the other four fifths."""
+    if len(set(origin.tolist())) < FOLDS or len(set(labels.tolist())) != 2:
+        raise ValueError(f"fitting the second look needs at least {FOLDS} images with cones and background")
+    held_out: list[NDArray[np.float64]] = []
+    for fold in range(FOLDS):
+        held = origin % FOLDS == fold
+        weights, bias = verify.fit(features[~held], labels[~held])
+        held_out.append(features[held & (labels == 0)] @ weights + bias)
+    threshold = verify.threshold_for(np.concatenate(held_out), len(set(origin.tolist())))
+    weights, bias = verify.fit(features, labels)
+    return VerifierModel(weights=[float(w) for w in weights], bias=bias, threshold=threshold)
+
+
 def pairs_from_labels(
     images: Iterable[LabelledImage], table: VisionTable, camera: Callable[[LabelledImage], PinholeCamera],
 ) -> list[Pair]:  # fmt: skip
@@ -259,7 +335,7 @@ def pairs_from_labels(
     )
     raw.tracking.max_distance_m = 1e9
     raw.shape.body_min_distance_m = 0.0
-    detector = Detector(raw)
+    detector = Detector(raw.model_copy(update={"second_look": False}))  # its distances are not Eq. 26's
     pairs = []
     for image in images:
         cam = image.camera or camera(image)
@@ -268,7 +344,7 @@ def pairs_from_labels(
             if cone.distance_m is None or cone.ignore or cone.visible < COUNT_VISIBLE or cone.distance_m > MAX_FIT_M:
                 continue
             match = max(found, key=lambda d: iou(d.box, cone.box), default=None)
-            if match is not None and match.measure != "tip" and iou(match.box, cone.box) >= MATCH_IOU:
+            if match is not None and match.measure in ("height", "width") and iou(match.box, cone.box) >= MATCH_IOU:
                 pairs.append((match.prior_m, cone.distance_m * math.cos(match.bearing_rad), match.whole))
     return pairs
 
@@ -348,7 +424,20 @@ def write(path: Path, calibration: Calibration) -> None:
             lines.append(
                 f"{name} = [{bounds.min:.1f}, {bounds.min_optimal:.1f}, {bounds.max_optimal:.1f}, {bounds.max:.1f}]"
             )
+    if calibration.verifier is not None:
+        lines += ["", verifier_text(calibration.verifier).rstrip()]
     path.write_text("\n".join(lines) + "\n")
+
+
+def verifier_text(model: VerifierModel) -> str:
+    """The ``[verifier]`` table of a calibration file (services/vision/verifier.toml is one on its own)."""
+    weights = [f"{w:.6g}" for w in model.weights]
+    rows = [", ".join(weights[k : k + 10]) for k in range(0, len(weights), 10)]
+    return "\n".join([
+        f"# the second look's model (verify.py): {len(weights)} weights, the bias, the score a cone needs",
+        "[verifier]", "weights = [", *(f"    {row}," for row in rows), "]",
+        f"bias = {model.bias:.6g}", f"threshold = {model.threshold:.6g}",
+    ]) + "\n"  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -358,6 +447,7 @@ class CalibrationFile:
     coefficients: tuple[float, float, float]
     body_coefficients: tuple[float, float, float]
     similarity: Similarity | None
+    verifier: VerifierModel | None = None
 
 
 def read(path: Path) -> CalibrationFile:
@@ -377,9 +467,12 @@ def read(path: Path) -> CalibrationFile:
                     raise ValueError(f"similarity.{name} needs min, min_optimal, max_optimal, max")
                 channels[name] = Bounds(min=values[0], min_optimal=values[1], max_optimal=values[2], max=values[3])
             similarity = Similarity(**channels)
+        verifier = VerifierModel.model_validate(data["verifier"]) if "verifier" in data else None
+        if verifier is not None and len(verifier.weights) != verify.FEATURES:
+            raise ValueError(f"verifier.weights has {len(verifier.weights)} numbers, the second look {verify.FEATURES}")
     except (OSError, tomllib.TOMLDecodeError, KeyError, TypeError, ValueError) as error:
         raise FileError(path, None, f"not a calibration file: {error}") from None
-    return CalibrationFile((whole[0], whole[1], whole[2]), (body[0], body[1], body[2]), similarity)
+    return CalibrationFile((whole[0], whole[1], whole[2]), (body[0], body[1], body[2]), similarity, verifier)
 
 
 def apply(table: VisionTable, found: CalibrationFile) -> VisionTable:
@@ -389,4 +482,6 @@ def apply(table: VisionTable, found: CalibrationFile) -> VisionTable:
     }  # fmt: skip
     if found.similarity is not None:
         update["similarity"] = found.similarity
+    if found.verifier is not None:
+        update["verifier"] = found.verifier
     return table.model_copy(update=update)

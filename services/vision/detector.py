@@ -26,6 +26,9 @@
 8. Distance a priori by Eq. 26 (H / tan of the segment's vertical field of
    view), corrected by a quadratic regression (``magellan vision
    calibrate``), rejected beyond 15 m; bearing from the column.
+9. (Ours) A second look (``verify.py``): the whole cones that the pieces
+   steps 4-7 refused would belong to, on the ground plane, each judged by
+   a fitted linear model of its gradients and colours.
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from services.vision import verify
 from services.vision.settings import Bounds, Similarity, VisionTable
 
 Image = NDArray[np.uint8]
@@ -212,6 +216,12 @@ class Detector:
         self.possible_a: NDArray[np.uint8] = np.asarray((self.table_la.reshape(256, 256) > 0.0).any(axis=0), np.uint8)
         self.possible_b: NDArray[np.uint8] = np.asarray((self.table_b.reshape(256, 256) > 0.0).any(axis=0), np.uint8)
         self.coefficients = {True: table.distance_coefficients, False: table.body_distance_coefficients}
+        model = table.verifier
+        self.verifier = (
+            verify.Verifier(np.asarray(model.weights, np.float64), model.bias, model.threshold)
+            if table.second_look
+            else None
+        )
 
     def preprocess(self, bgr: Image) -> Image:
         """Step 1."""
@@ -263,23 +273,33 @@ class Detector:
         out[ys, xs] = self.table_la[rows | a[ys, xs]] * self.table_b[rows | b[ys, xs]]
         return out
 
-    def segments(self, lab: Image, similarity: NDArray[np.float32]) -> list[Region]:
-        """Steps 4 and 5: seeds, then region growing from one seed of each seed group."""
-        seg = self.table.segmentation
-        seeds = (similarity > seg.t_h).astype(np.uint8)
+    def seeds(self, similarity: NDArray[np.float32]) -> Seeds | None:
+        """Step 4: the seed groups (None: no seed)."""
+        seeds = (similarity > self.table.segmentation.t_h).astype(np.uint8)
         # labelled within the seeds' bounding box (seeds are sparse), by block-based decision trees: OpenCV's
         # default labelling with statistics takes 1.3 ms on a full frame's search area, this 0.1 ms
         bx, by, bw, bh = cv2.boundingRect(seeds)
         if bw == 0:
-            return []
+            return None
         count, labels, stats, centroids = cv2.connectedComponentsWithStatsWithAlgorithm(
             seeds[by : by + bh, bx : bx + bw], 8, cv2.CV_32S, cv2.CCL_BBDT
         )
         if count <= 1:
-            return []
+            return None
         stats[:, 0] += bx
         stats[:, 1] += by
         centroids += (bx, by)
+        return Seeds(
+            np.asarray(labels, np.int32), np.asarray(stats, np.int32), np.asarray(centroids, np.float64), bx, by
+        )
+
+    def segments(self, lab: Image, similarity: NDArray[np.float32], seeds: Seeds | None = None) -> list[Region]:
+        """Steps 4 and 5: seeds, then region growing from one seed of each seed group."""
+        seg = self.table.segmentation
+        found = self.seeds(similarity) if seeds is None else seeds
+        if found is None:
+            return []
+        labels, stats, centroids, bx, by = found.labels, found.stats, found.centroids, found.bx, found.by
         areas = stats[1:, cv2.CC_STAT_AREA]
         order = np.argsort(-areas)[: min(seg.max_seeds, 250, int((areas >= seg.min_seed_pixels).sum()))] + 1
         rows, cols = similarity.shape
@@ -614,6 +634,14 @@ class Detector:
         self, bgr: Image, camera: PinholeCamera, roi: tuple[int, int, int, int] | None = None
     ) -> list[Detection]:
         """Cones in ``bgr`` (or in its ``roi`` = x, y, w, h), nearest first."""
+        search = self.search(bgr, camera, roi)
+        found = search.found
+        if self.verifier is not None:
+            found = found + self.second_look(search, self.verifier)
+        return sorted(found, key=lambda d: d.forward_m)
+
+    def search(self, bgr: Image, camera: PinholeCamera, roi: tuple[int, int, int, int] | None = None) -> Search:
+        """Steps 1-8 on ``bgr`` (or its ``roi``): the cones they accept and the pieces they refused."""
         ox = oy = 0
         scale = 1.0
         image = bgr
@@ -635,16 +663,98 @@ class Detector:
         bottom_edge = oy + round(rows / scale) >= camera.height - 1
         similarity = self.similarity(lab)
         frame = SearchedImage(camera, image, lab, scale, ox, oy, left_edge, right_edge, bottom_edge)
-        found = []
-        for alternatives in self.group(self.segments(lab, similarity), lab):
+        seeds = self.seeds(similarity)
+        found: list[Detection] = []
+        refused: list[verify.Box] = []
+        for alternatives in self.group(self.segments(lab, similarity, seeds), lab):
             detection = next((d for d in (self.judge(s, frame) for s in alternatives) if d is not None), None)
             if detection is not None:
                 found.append(detection)
-        return sorted(found, key=lambda d: d.forward_m)
+            else:
+                refused += [_box(*s.box()) for s in alternatives]
+        if seeds is not None:
+            small = self.table.segmentation.min_seed_pixels
+            refused += [_box(*row[:4]) for row in seeds.stats[1:] if row[cv2.CC_STAT_AREA] >= small]
+        return Search(frame, similarity, found, refused)
+
+    def candidates(self, search: Search) -> list[tuple[verify.Box, float]]:
+        """Step 9's whole-cone boxes (full-frame pixels) and distances for what ``search`` refused; none without
+        the camera's height."""
+        frame = search.frame
+        camera, scale = frame.camera, frame.scale
+        if camera.mount_height_m is None:
+            return []
+        sources = [(frame.ox + x / scale, frame.oy + y / scale, w / scale, h / scale) for x, y, w, h in search.refused]
+        return verify.candidates(
+            sources, fx=camera.fx, fy=camera.fy, cy=camera.cy, mount_height_m=camera.mount_height_m,
+            shape=self.table.shape, max_distance_m=self.table.tracking.max_distance_m,
+            taken=[d.box for d in search.found],
+        )  # fmt: skip
+
+    def features(self, search: Search, box: verify.Box) -> NDArray[np.float32] | None:
+        """Step 9's features of a full-frame box, from the searched part of the frame."""
+        frame = search.frame
+        if search.grey is None:
+            search.grey = np.asarray(cv2.cvtColor(frame.image, cv2.COLOR_BGR2GRAY), np.uint8)
+            search.lightness = np.ascontiguousarray(frame.lab[:, :, 0])
+        assert search.lightness is not None
+        x, y, w, h = box
+        s = frame.scale
+        local = ((x - frame.ox) * s, (y - frame.oy) * s, w * s, h * s)
+        return verify.features(search.grey, search.similarity, search.lightness, local)
+
+    def second_look(self, search: Search, verifier: verify.Verifier) -> list[Detection]:
+        """Step 9: the candidates ``verifier`` scores as cones, best first, none overlapping a better one."""
+        scored = []
+        for box, forward in self.candidates(search):
+            features = self.features(search, box)
+            if features is not None and (score := verifier.score(features)) > verifier.threshold:
+                scored.append((score, box, forward))
+        scored.sort(key=lambda item: -item[0])
+        kept: list[tuple[verify.Box, float]] = []
+        for _score, box, forward in scored:
+            if all(verify.iou(box, other) <= verify.KEPT_IOU for other, _ in kept):
+                kept.append((box, forward))
+        camera = search.frame.camera
+        out = []
+        for (x, y, w, h), forward in kept:
+            box = (round(x), round(y), max(1, round(w)), max(1, round(h)))
+            bearing = math.atan((camera.cx - (x + w / 2.0)) / camera.fx)
+            out.append(Detection(box, 0, 0.0, h / w, forward, forward, bearing, True, "ground"))
+        return out
+
+
+@dataclass(frozen=True)
+class Seeds:
+    """Step 4's seed groups: OpenCV's labels (within the seeds' bounding box at bx, by), statistics and centroids
+    (in the searched image's pixels)."""
+
+    labels: NDArray[np.int32]
+    stats: NDArray[np.int32]
+    centroids: NDArray[np.float64]
+    bx: int
+    by: int
+
+
+@dataclass
+class Search:
+    """One search's outcome: what step 9 looks at again."""
+
+    frame: SearchedImage
+    similarity: NDArray[np.float32]
+    found: list[Detection]
+    refused: list[verify.Box]
+    """The boxes of the segments (and seed groups) no cone was accepted from, in the searched image's pixels."""
+    grey: NDArray[np.uint8] | None = None
+    lightness: NDArray[np.uint8] | None = None
 
 
 Corners = tuple[int, int, int, int]
 """x0, y0, x1, y1 of a box, inclusive."""
+
+
+def _box(x: float, y: float, w: float, h: float) -> verify.Box:
+    return float(x), float(y), float(w), float(h)
 
 
 def _corners(box: tuple[int, int, int, int]) -> Corners:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import tomllib
 from pathlib import Path
 
 from pydantic import Field, model_validator
@@ -28,13 +29,13 @@ class Similarity(Section):
     """Colour similarity (Algorithm 1) on L and the chroma per lightness (``Detector.chroma``).
 
     The defaults are ``magellan vision calibrate`` on the rendered tuning split
-    (600 frames, seed 0: seven kinds of light, four band layouts,
+    (1500 frames, seed 0: seven kinds of light, four band layouts,
     distractors); a team fits its own from labelled photos of its cones.
     """
 
-    L: Bounds = Field(default_factory=lambda: Bounds(min=1, min_optimal=10, max_optimal=177, max=270))
-    a: Bounds = Field(default_factory=lambda: Bounds(min=159.9, min_optimal=160.9, max_optimal=279.4, max=323.3))
-    b: Bounds = Field(default_factory=lambda: Bounds(min=175.1, min_optimal=175.4, max_optimal=209.8, max=225.4))
+    L: Bounds = Field(default_factory=lambda: Bounds(min=-8.0, min_optimal=10.0, max_optimal=163.0, max=262.0))
+    a: Bounds = Field(default_factory=lambda: Bounds(min=159.3, min_optimal=160.0, max_optimal=281.6, max=315.3))
+    b: Bounds = Field(default_factory=lambda: Bounds(min=168.6, min_optimal=170.7, max_optimal=218.1, max=225.6))
 
 
 class Segmentation(Section):
@@ -114,6 +115,23 @@ class TargetTracking(Section):
     near_m: float = Field(default=1.6, ge=0.0, description="Nearer, the track runs on odometry and is not dropped.")
 
 
+SHIPPED_VERIFIER = Path(__file__).parent / "verifier.toml"
+"""The second look's model fitted on the rendered tuning split (``magellan vision calibrate``)."""
+
+
+class VerifierModel(Section):
+    """The second look's linear model (``verify.py``): weights of its features, bias and the score a cone needs."""
+
+    weights: list[float] = Field(min_length=1, max_length=4096)
+    bias: float
+    threshold: float
+
+
+def shipped_verifier() -> VerifierModel:
+    """The model this checkout ships (``SHIPPED_VERIFIER``)."""
+    return VerifierModel.model_validate(tomllib.loads(SHIPPED_VERIFIER.read_text())["verifier"])
+
+
 class VisionTable(Section):
     """The pipeline's tables, the distance correction and the camera when no header says otherwise."""
 
@@ -123,13 +141,17 @@ class VisionTable(Section):
     tracking: TargetTracking = Field(default_factory=TargetTracking)
     calibration: Path | None = Field(default=None, description="Distance correction file (magellan vision calibrate).")
     distance_coefficients: tuple[float, float, float] = Field(
-        default=(0.0964, 0.8690, 0.0021),
+        default=(0.065434, 0.884572, 0.000368),
         description="d = c0 + c1 d_prior + c2 d_prior^2 (Eq. 26 corrected), whole cones; fitted on the tuning split.",
     )
     body_distance_coefficients: tuple[float, float, float] = Field(
-        default=(-0.7233, 1.2737, -0.0287),
+        default=(-0.48208, 1.20894, -0.0234),
         description="The same from a body's width, when only the body was segmented.",
     )
+    verifier: VerifierModel = Field(
+        default_factory=shipped_verifier, description="The second look's model (a calibration file's [verifier])."
+    )
+    second_look: bool = Field(default=True, description="Look again at the pieces steps 4-7 refused (verify.py).")
     search_on_start: bool = Field(default=False, description="Detect from the start, without a search action.")
     contact_window_m: float = Field(default=0.9, gt=0.0, description="Contact is the cone if it is this near.")
     contact_forward_slack_m: float = Field(

@@ -17,7 +17,8 @@ same on the simulator's own camera (``looks="plain"``). Targets: recall >= 95 %,
 <= 0.05 false cones per frame, distance error <= 8 % at the median, full
 frame <= 4 ms median.
 
-``round-one`` is the detector as it stood before issue 17
+``paper`` is the detector as the vision service runs it (steps 1-9); ``no-second`` the same without the second
+look (``verify.py``), steps 1-8 alone. ``round-one`` is the detector as it stood before issue 17
 (``tests/bench/round_one_detector.py``, its bounds fitted on the plain renderer).
 """
 
@@ -118,8 +119,9 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=HELD_OUT_SEED)
     args = parser.parse_args()
     paper = Detector(VisionTable())
+    first_look = Detector(VisionTable(second_look=False))
     old = round_one_detector.Detector(round_one_table())
-    detectors = [("paper", paper), ("round-one", old.detect), ("hsv", detect_hsv)]
+    detectors = [("paper", paper), ("no-second", first_look), ("round-one", old.detect), ("hsv", detect_hsv)]
     summary = {}
     for looks in ("random", "plain"):
         print(f"  rendering {args.frames} labelled frames ({looks}, seed {args.seed}) ...", file=sys.stderr, flush=True)

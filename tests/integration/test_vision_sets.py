@@ -13,7 +13,7 @@ import numpy as np
 
 from services.simulator.camera import CONE_ORANGE_RGB, WALL_RGB
 from services.simulator.looks import Look
-from services.vision import calibrate
+from services.vision import calibrate, verify
 from services.vision.detector import Detector
 from services.vision.settings import VisionTable
 from tests.integration.harness import ROOT
@@ -49,6 +49,8 @@ def test_a_rendered_folder_is_calibrated_and_evaluated_and_the_fit_recovers_the_
     assert fitted.returncode == 0, fitted.stderr
     table = calibrate.apply(VisionTable(), calibrate.read(output))
     assert table.similarity != VisionTable().similarity, "the bounds are fitted, not the shipped ones"
+    assert "second look: fitted" in fitted.stdout, fitted.stdout
+    assert len(table.verifier.weights) == verify.FEATURES and table.verifier != VisionTable().verifier
     seg = table.segmentation
     # the renderer's cone orange in each of its lights is cone-coloured, its chroma inside the optimal ranges;
     # its sky, grounds and walls are not cone

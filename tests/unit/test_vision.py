@@ -13,7 +13,7 @@ from services.common.geomap import load_course
 from services.simulator.camera import Renderer
 from services.simulator.settings import COURSES
 from services.simulator.world import World
-from services.tools.vision_dataset import generate
+from services.tools.vision_dataset import camera_of, generate
 from services.vision.calibrate import Calibration, fit, read, write
 from services.vision.detector import (
     Detection,
@@ -24,7 +24,7 @@ from services.vision.detector import (
     color_similarity,
     lookup_tables,
 )
-from services.vision.evaluate import evaluate
+from services.vision.evaluate import evaluate, iou
 from services.vision.settings import Bounds, Similarity, VisionTable
 from services.vision.tracker import Tracker, predict_state
 
@@ -316,3 +316,32 @@ def test_the_tracker_on_a_rendered_frame_sequence_follows_the_cone_then_resets_w
     assert not state.tracking and tracker.abandoned == 1 and tracker.roi(camera) is None
     found = detector.detect(frame(x, y, yaw), camera)
     assert tracker.update(found[0], t).tracking, "facing it again, a new track starts from the full frame"
+
+
+def test_a_cone_found_only_in_a_piece_is_found_whole_by_the_second_look() -> None:
+    """Step 9: the right half of a cone's lower body is all steps 4-7 see (its left half and top in a shadow as
+    dark as the ground, say); no shape rule accepts that piece, and the second look finds the cone it stands
+    for, its box whole and its distance from the ground under it."""
+    course, geomap = load_course(COURSES / "open_field.toml")
+    robot = RobotDescription()
+    renderer = Renderer(World(course, geomap), width_px=640, height_px=480, fx_px=robot.camera.fx_px,
+                        mount_height_m=robot.camera.height_m, lighting="day", noise_sigma=3.0, jpeg_quality=90,
+                        rng=np.random.default_rng(5))  # fmt: skip
+    camera = camera_of(renderer)
+    cone = (15.0, 25.0)
+    heading, distance = 0.3, 5.0
+    at = (cone[0] - distance * math.cos(heading), cone[1] - distance * math.sin(heading), heading)
+    image, labels = renderer.render_labelled(at)
+    label = max(labels, key=lambda item: item.box[3])  # the cone 5 m ahead (farther ones show too)
+    x, y, w, h = label.box
+    spoiled = image.copy()
+    grass = spoiled[y + h + 6 : y + h + 10, x : x + w].reshape(-1, 3).mean(axis=0)
+    spoiled[y : y + h, x : x + w // 2 + 1] = grass  # its left half
+    spoiled[y : y + int(0.55 * h), x : x + w] = grass  # and everything above its lower band
+    alone = Detector(TABLE.model_copy(update={"second_look": False})).detect(spoiled, camera)
+    assert not any(iou(d.box, label.box) >= 0.35 for d in alone), "steps 4-7 alone refuse the piece"
+    found = [d for d in Detector(TABLE).detect(spoiled, camera) if iou(d.box, label.box) >= 0.5]
+    assert len(found) == 1 and found[0].measure == "ground", found
+    assert found[0].distance_m == pytest.approx(math.hypot(label.forward_m, label.left_m), rel=0.1)
+    whole = [d for d in Detector(TABLE).detect(image, camera) if iou(d.box, label.box) >= 0.5]
+    assert [d.measure for d in whole] == ["height"], "a whole cone is the pipeline's own"

@@ -1,0 +1,196 @@
+"""(Ours) A second look at what the paper's pipeline refused: cones hypothesised on the ground plane from the
+pieces it did find, each verified by a linear model on gradient and colour features.
+
+Steps 4-7 find most cones whole. What they miss is mostly a cone found in
+pieces that no shape rule accepts: its lit half without its dark half, the
+body below a band without its top, the part beside a post, or a region
+grown into an orange-ish background (the README's figures). Each such
+piece still says where a cone would stand: its lowest orange row is the
+cone's base (less its base plate), which on flat ground and a known camera
+height gives the distance, and the distance gives the whole cone's box
+(its height and base width); a piece narrower than that box may be its left
+or its right part, so three boxes are tried (centred, left-aligned,
+right-aligned). Every seed group's box is a source too (a region that
+leaked has its seeds on the cone).
+
+A box is then judged on what is inside it, resized to a 24 x 40 window
+with a margin: a histogram of gradient orientations per 8 x 8 cell (the
+cone's slanted sides and its bands' edges; Dalal and Triggs' HOG, each
+cell normalised on its own), Algorithm 1's similarity on a 6 x 10 grid (where
+the orange is) and the lightness on the same grid, standardised (where the
+white bands are). A logistic model of those features, fitted by ``magellan
+vision calibrate`` on labelled photos (``fit``: the candidates of every
+image, positive where one covers a labelled cone, and the labelled boxes
+jittered), gives a score; a box above the fitted threshold is a cone.
+The threshold is chosen on a fifth of the images that the model was not
+fitted on, for at most ``FALSE_BUDGET`` false cones a frame there.
+
+Nothing here needs a library beyond numpy and OpenCV's gradients: the
+model is 256 numbers in the calibration file.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from services.vision.settings import Shape
+
+Box = tuple[float, float, float, float]
+"""x, y, width, height."""
+
+WINDOW = (24, 40)
+"""Width and height a candidate is resized to, pixels."""
+CELL = 8
+BINS = 9
+GRID = (6, 10)
+"""Columns and rows of the colour features."""
+MARGIN = (0.25, 0.1)
+"""Around a candidate's box, of its width and height."""
+PLATE_M = 0.03
+"""A cone's orange ends this far above the ground (its base plate; none: 1.5 cm off, well inside the slack)."""
+MAX_CANDIDATES = 40
+"""Candidates judged per frame at most, the largest pieces' first."""
+FALSE_BUDGET = 0.008
+"""False cones a frame the threshold allows, on images the model was not fitted on."""
+TAKEN_IOU = 0.2
+"""A candidate overlapping a cone already found this much is that cone."""
+SAME_IOU = 0.7
+"""Two candidates overlapping this much are one (the first kept)."""
+KEPT_IOU = 0.3
+"""Of two accepted candidates overlapping this much, the better scored is the cone."""
+FEATURES = (WINDOW[0] // CELL) * (WINDOW[1] // CELL) * BINS + 2 * GRID[0] * GRID[1] + 1
+
+_CELL_OF = (np.arange(WINDOW[1])[:, None] // CELL) * (WINDOW[0] // CELL) + (np.arange(WINDOW[0])[None, :] // CELL)
+_CELLS = (WINDOW[0] // CELL) * (WINDOW[1] // CELL)
+
+
+def iou(a: Sequence[float], b: Sequence[float]) -> float:
+    """Intersection over union of two x, y, w, h boxes."""
+    ix = max(0.0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    union = a[2] * a[3] + b[2] * b[3] - inter
+    return inter / union if union > 0 else 0.0
+
+
+@dataclass(frozen=True)
+class Verifier:
+    """The fitted model: ``score = weights . features + bias``, a cone above ``threshold``."""
+
+    weights: NDArray[np.float64]
+    bias: float
+    threshold: float
+
+    def __post_init__(self) -> None:
+        if self.weights.shape != (FEATURES,):
+            raise ValueError(f"a verifier has {FEATURES} weights, not {self.weights.shape[0]}")
+        if not (np.isfinite(self.weights).all() and math.isfinite(self.bias) and math.isfinite(self.threshold)):
+            raise ValueError("a verifier's numbers must be finite")
+
+    def score(self, features: NDArray[np.float32]) -> float:
+        return float(features @ self.weights) + self.bias
+
+
+def candidates(
+    sources: Sequence[Box], *, fx: float, fy: float, cy: float, mount_height_m: float, shape: Shape,
+    max_distance_m: float, taken: Sequence[Box] = (),
+) -> list[tuple[Box, float]]:  # fmt: skip
+    """Whole-cone boxes (and their forward distances) that the pieces in ``sources`` would belong to, standing
+    on flat ground, largest pieces first; none overlapping a box in ``taken`` (cones already found) or much
+    like one before it."""
+    out: list[tuple[Box, float]] = []
+    for x, y, w, h in sorted(sources, key=lambda s: -s[2] * s[3]):
+        below = y + h - cy  # the piece's lowest row, under the horizon
+        if below <= 2:
+            continue
+        forward = fy * (mount_height_m - PLATE_M) / below
+        if forward > max_distance_m:
+            continue
+        height, width = fy * shape.height_m / forward, fx * shape.base_width_m / forward
+        ground = cy + fy * mount_height_m / forward
+        lefts = (x + w / 2 - width / 2, x, x + w - width) if w < 0.8 * width else (x + w / 2 - width / 2,)
+        for left in lefts:
+            box = (left, ground - height, width, height)
+            if any(iou(box, t) > TAKEN_IOU for t in taken) or any(iou(box, o) > SAME_IOU for o, _ in out):
+                continue
+            out.append((box, forward))
+            if len(out) >= MAX_CANDIDATES:
+                return out
+    return out
+
+
+def features(gray: NDArray[np.uint8], similarity: NDArray[np.float32], lightness: NDArray[np.uint8], box: Box
+             ) -> NDArray[np.float32] | None:  # fmt: skip
+    """The features of ``box`` in an image's grey levels, Algorithm 1's similarity and CIELAB lightness (all of
+    one size; outside them the edge rows repeat, the similarity is 0); None for a box under 2 pixels."""
+    x, y, w, h = box
+    mx, my = MARGIN[0] * w, MARGIN[1] * h
+    x0, y0 = round(x - mx), round(y - my)
+    x1, y1 = round(x + w + mx), round(y + h + my)
+    if x1 - x0 < 2 or y1 - y0 < 2:
+        return None
+    rows, cols = gray.shape
+    pad = max(0, -x0, -y0, x1 - cols, y1 - rows)
+    grey_in, similarity_in, lightness_in = gray, similarity, lightness
+    if pad:
+        grey_in = np.asarray(cv2.copyMakeBorder(gray, pad, pad, pad, pad, cv2.BORDER_REPLICATE), np.uint8)
+        similarity_in = np.asarray(
+            cv2.copyMakeBorder(similarity, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0), np.float32
+        )
+        lightness_in = np.asarray(cv2.copyMakeBorder(lightness, pad, pad, pad, pad, cv2.BORDER_REPLICATE), np.uint8)
+        x0, y0, x1, y1 = x0 + pad, y0 + pad, x1 + pad, y1 + pad
+    window = np.asarray(cv2.resize(grey_in[y0:y1, x0:x1], WINDOW, interpolation=cv2.INTER_AREA), np.uint8)
+    colour = cv2.resize(similarity_in[y0:y1, x0:x1], GRID, interpolation=cv2.INTER_AREA).ravel()
+    light = cv2.resize(lightness_in[y0:y1, x0:x1].astype(np.float32), GRID, interpolation=cv2.INTER_AREA).ravel()
+    light = (light - light.mean()) / (light.std() + 8.0)
+    return np.concatenate([_gradients(window), colour, light, [1.0]]).astype(np.float32)
+
+
+def _gradients(window: NDArray[np.uint8]) -> NDArray[np.float64]:
+    """Per 8 x 8 cell, the histogram of gradient orientations (unsigned, 9 bins) weighted by magnitude, each
+    cell's normalised (L2, damped so that a flat cell stays near 0)."""
+    grey = window.astype(np.float32)
+    gx = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=1)
+    gy = cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=1)
+    magnitude, angle = cv2.cartToPolar(gx, gy, angleInDegrees=True)
+    bins = ((angle % 180.0) * (BINS / 180.0)).astype(np.int64) % BINS
+    counts = np.bincount((_CELL_OF * BINS + bins).ravel(), weights=magnitude.ravel(), minlength=_CELLS * BINS)
+    hist = np.asarray(counts, np.float64).reshape(_CELLS, BINS)
+    hist /= np.sqrt((hist**2).sum(axis=1, keepdims=True)) + 1e-3 * float(magnitude.mean()) + 1.0
+    return hist.ravel()
+
+
+def fit(
+    x: NDArray[np.float32], y: NDArray[np.int64], *, l2: float = 1e-3, steps: int = 400
+) -> tuple[NDArray[np.float64], float]:
+    """L2-regularised logistic regression, the two classes weighing the same (Adam on standardised features,
+    from zero: the same samples give the same model); weights on the raw features and the bias."""
+    if len(set(y.tolist())) != 2:
+        raise ValueError("fitting a verifier needs cone and background candidates")
+    mean, spread = x.mean(axis=0).astype(np.float64), x.std(axis=0).astype(np.float64) + 1e-3
+    mean[-1], spread[-1] = 0.0, 1.0  # the constant feature stays the intercept
+    z = (x - mean) / spread
+    w = np.zeros(x.shape[1])
+    m, v = np.zeros_like(w), np.zeros_like(w)
+    share = float(y.mean())
+    weight = np.where(y == 1, 0.5 / share, 0.5 / (1.0 - share))
+    for t in range(1, steps + 1):
+        p = 1.0 / (1.0 + np.exp(-np.clip(z @ w, -30, 30)))
+        g = z.T @ ((p - y) * weight) / len(y) + l2 * w
+        m = 0.9 * m + 0.1 * g
+        v = 0.999 * v + 0.001 * g * g
+        w -= 0.05 * (m / (1 - 0.9**t)) / (np.sqrt(v / (1 - 0.999**t)) + 1e-8)
+    return w / spread, float(-(mean / spread) @ w)
+
+
+def threshold_for(scores: NDArray[np.float64], frames: int, budget: float = FALSE_BUDGET) -> float:
+    """The least threshold that lets at most ``budget`` background candidates a frame through."""
+    allowed = int(budget * frames)
+    ordered = np.sort(scores)[::-1]
+    return float(ordered[allowed]) if allowed < len(ordered) else float(ordered[-1]) - 1.0 if len(ordered) else 0.0

@@ -1,0 +1,87 @@
+"""The second look (services/vision/verify.py): ground-plane candidates, features, the fitted model."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from services.vision import verify
+from services.vision.settings import Shape
+
+CAMERA = {"fx": 520.0, "fy": 520.0, "cy": 240.0, "mount_height_m": 0.45}
+
+
+def test_a_piece_on_the_ground_gives_the_whole_cone_it_would_belong_to() -> None:
+    shape = Shape()
+    forward = 6.0
+    base_row = 240.0 + 520.0 * (0.45 - verify.PLATE_M) / forward  # where the cone's orange ends, 6 m away
+    height, width = 520.0 * shape.height_m / forward, 520.0 * shape.base_width_m / forward
+    # the right half of the cone's lower body: narrower than the cone, so centred, left and right boxes
+    piece = (300.0, base_row - 10.0, width / 2, 10.0)
+    found = verify.candidates([piece], shape=shape, max_distance_m=15.0, **CAMERA)
+    assert len(found) == 3
+    for box, distance in found:
+        assert distance == pytest.approx(forward)
+        assert box[2] == pytest.approx(width) and box[3] == pytest.approx(height)
+        assert box[1] + box[3] == pytest.approx(240.0 + 520.0 * 0.45 / forward), "standing on the ground"
+    lefts = sorted(box[0] for box, _ in found)
+    assert lefts == pytest.approx([300.0 + width / 2 - width, 300.0 + width / 4 - width / 2, 300.0])
+    wide = (300.0, base_row - 10.0, width, 10.0)
+    assert len(verify.candidates([wide], shape=shape, max_distance_m=15.0, **CAMERA)) == 1, "a whole-width piece"
+    cone = found[0][0]
+    assert verify.candidates([piece], shape=shape, max_distance_m=15.0, taken=[cone], **CAMERA) == [
+        item for item in found if verify.iou(item[0], cone) <= verify.TAKEN_IOU
+    ], "none where a cone was already found"
+    above = (300.0, 200.0, 10.0, 30.0)  # ends above the horizon: no ground under it
+    far = (300.0, 230.0, 4.0, 11.0)  # ends a row under the horizon: hundreds of metres
+    assert verify.candidates([above, far], shape=shape, max_distance_m=15.0, **CAMERA) == []
+
+
+def test_features_are_finite_of_the_declared_length_and_see_the_colour_where_it_is() -> None:
+    rows, cols = 200, 300
+    grey = np.full((rows, cols), 90, np.uint8)
+    similarity = np.zeros((rows, cols), np.float32)
+    lightness = np.full((rows, cols), 120, np.uint8)
+    similarity[100:160, 140:170] = 1.0
+    grey[100:160, 140:170] = 140
+    inside = verify.features(grey, similarity, lightness, (140.0, 100.0, 30.0, 60.0))
+    outside = verify.features(grey, similarity, lightness, (20.0, 100.0, 30.0, 60.0))
+    edge = verify.features(grey, similarity, lightness, (-10.0, -20.0, 30.0, 60.0))  # off the image: padded
+    assert inside is not None and outside is not None and edge is not None
+    for features in (inside, outside, edge):
+        assert features.shape == (verify.FEATURES,) and np.isfinite(features).all() and features[-1] == 1.0
+    colour = slice(verify.FEATURES - 1 - 2 * 60, verify.FEATURES - 1 - 60)
+    assert inside[colour].mean() > 0.5 > outside[colour].mean() == 0.0
+    assert verify.features(grey, similarity, lightness, (10.0, 10.0, 0.5, 1.0)) is None, "too small to judge"
+
+
+def test_the_fit_separates_two_classes_and_the_threshold_keeps_to_its_budget() -> None:
+    rng = np.random.default_rng(3)
+    n = 400
+    y = (np.arange(n) % 4 == 0).astype(np.int64)  # a quarter are cones
+    x = rng.normal(0.0, 1.0, (n, 6)).astype(np.float32)
+    x[:, 0] += 4.0 * y  # one feature tells them apart
+    x[:, -1] = 1.0
+    weights, bias = verify.fit(x, y)
+    scores = x @ weights + bias
+    assert ((scores > 0) == (y == 1)).mean() > 0.9
+    assert weights[0] > 5 * np.abs(weights[1:5]).max(), "the telling feature carries the model"
+    again = verify.fit(x, y)
+    assert np.array_equal(again[0], weights) and again[1] == bias, "the same samples, the same model"
+    background = scores[y == 0]
+    threshold = verify.threshold_for(background, frames=100, budget=0.05)
+    assert (background > threshold).sum() <= 5
+    assert verify.threshold_for(np.zeros(0), frames=10) == 0.0
+    with pytest.raises(ValueError, match="cone and background"):
+        verify.fit(x, np.ones(n, np.int64))
+
+
+def test_a_verifier_refuses_numbers_that_do_not_fit() -> None:
+    with pytest.raises(ValueError, match="weights"):
+        verify.Verifier(np.zeros(3), 0.0, 1.0)
+    with pytest.raises(ValueError, match="finite"):
+        verify.Verifier(np.full(verify.FEATURES, math.nan), 0.0, 1.0)
+    model = verify.Verifier(np.ones(verify.FEATURES), -1.0, 0.0)
+    assert model.score(np.ones(verify.FEATURES, np.float32)) == verify.FEATURES - 1.0
