@@ -223,6 +223,15 @@ class SimulatorRunner:
         for lane in self.lanes:
             lane.publish(outputs[lane.node.robot], with_clock=with_clock)
 
+    def _held(self, stop: threading.Event, pace: Pace) -> bool:
+        """Whether the world is paused: then a moment waited, the inputs applied, the pace counted from now."""
+        if not self.paused.is_set():
+            return False
+        stop.wait(0.05)
+        self._drain()
+        pace.restart(self.t_s)
+        return True
+
     def run(self, stop: threading.Event) -> None:
         """The simulation loop (the node's worker)."""
         if self.settings.lockstep:
@@ -230,10 +239,7 @@ class SimulatorRunner:
             return
         pace = Pace(self.speed, self.t_s)
         while not stop.is_set():
-            if self.paused.is_set():
-                stop.wait(0.05)
-                self._drain()
-                pace.restart(self.t_s)
+            if self._held(stop, pace):
                 continue
             self._drain()
             self._step()
@@ -261,10 +267,7 @@ class SimulatorRunner:
         stats = lanes[0].node.step_stats
         pace = Pace(self.speed, self.t_s, mode=" (lockstep)")
         while not stop.is_set():
-            if self.paused.is_set():
-                stop.wait(0.05)
-                self._drain()
-                pace.restart(self.t_s)
+            if self._held(stop, pace):
                 continue
             first = stats.steps + (stepped_ns is not None) < FIRST_STEPS  # counting the step in progress
             for lane in lanes:

@@ -53,9 +53,10 @@ from numpy.typing import NDArray
 from schemas.files import FileError
 from services.vision import verify
 from services.vision.detector import Detector, PinholeCamera
-from services.vision.evaluate import COUNT_VISIBLE, MATCH_IOU, iou
+from services.vision.evaluate import COUNT_VISIBLE, MATCH_IOU
 from services.vision.labels import LabelledImage
 from services.vision.settings import Bounds, Similarity, VerifierModel, VisionTable
+from services.vision.verify import iou
 
 MIN_CONE_PX = 8
 """Cones shorter than this (px) give no colour samples: their pixels are mostly edge."""

@@ -36,6 +36,7 @@ from schemas.robot import CameraMount
 from services.vision.detector import Detection, Detector, PinholeCamera
 from services.vision.labels import LabelledCone, LabelledImage, LabelledSet
 from services.vision.tracker import Tracker
+from services.vision.verify import iou
 
 SPLIT_COVER = 0.5
 """An unmatched detection lying this much on a labelled cone is a split (a piece of it), not a false cone."""
@@ -49,15 +50,6 @@ FRAME_PERIOD_S = 0.1
 """Time between the frames of a sequence, for the tracker's prediction."""
 
 DetectFn = Callable[[np.ndarray, PinholeCamera], list[Detection]]
-
-
-def iou(a: Sequence[float], b: Sequence[float]) -> float:
-    """Intersection over union of two x, y, w, h boxes."""
-    ix = max(0.0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    union = a[2] * a[3] + b[2] * b[3] - inter
-    return inter / union if union > 0 else 0.0
 
 
 def _on(box: Sequence[float], cone: Sequence[float]) -> float:

@@ -38,10 +38,11 @@ from schemas.robot import RobotDescription  # noqa: E402
 from services.tools.vision_dataset import HELD_OUT_SEED, generate  # noqa: E402
 from services.vision.baseline import detect_hsv  # noqa: E402
 from services.vision.detector import Detector, PinholeCamera  # noqa: E402
-from services.vision.evaluate import evaluate, iou  # noqa: E402
+from services.vision.evaluate import evaluate  # noqa: E402
 from services.vision.labels import LabelledImage  # noqa: E402
 from services.vision.settings import Bounds, Segmentation, Shape, Similarity, VisionTable  # noqa: E402
 from services.vision.tracker import Tracker  # noqa: E402
+from services.vision.verify import iou  # noqa: E402
 from tests.bench import round_one_detector  # noqa: E402
 
 TARGETS = {"recall": 0.95, "false_per_frame": 0.05, "distance_median": 0.08, "full_ms": 4.0}

@@ -24,9 +24,10 @@ from services.vision.detector import (
     color_similarity,
     lookup_tables,
 )
-from services.vision.evaluate import evaluate, iou
+from services.vision.evaluate import evaluate
 from services.vision.settings import Bounds, Similarity, VisionTable
 from services.vision.tracker import Tracker, predict_state
+from services.vision.verify import iou
 
 TABLE = VisionTable()
 CAMERA = PinholeCamera(640, 480, 520.0, 520.0, 320.0, 240.0)

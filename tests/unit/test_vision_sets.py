@@ -19,9 +19,10 @@ from services.simulator.settings import COURSES
 from services.simulator.world import World
 from services.tools.vision_dataset import Frames, camera_of, generate
 from services.vision.detector import Detection, Detector
-from services.vision.evaluate import DetectionFigures, Mistake, Report, contact_sheet, evaluate, iou, score
+from services.vision.evaluate import DetectionFigures, Mistake, Report, contact_sheet, evaluate, score
 from services.vision.labels import LabelledCone, LabelledImage, LabelledSet, find_labels, load, write
 from services.vision.settings import VisionTable
+from services.vision.verify import iou
 
 
 def coco(folder: Path, annotations: list[dict], *, images: list[dict] | None = None) -> Path:
