@@ -83,6 +83,7 @@ def test_the_published_pose_tracks_ground_truth(hub: Hub) -> None:
     assert poses[-1].status is EstimateStatus.OK
     registry = hub.client.registry("localization")
     assert {c.name for c in registry.conditions} >= {"pose_valid", "gps_lost", "gps_ok", "origin_set"}
-    reply = hub.client.call("localization", "select_filter", {"filter": "ukf"}, timeout_s=5)
+    # the first UKF imports filterpy (with scipy: about 4 s here, more on a loaded machine) before it replies
+    reply = hub.client.call("localization", "select_filter", {"filter": "ukf"}, timeout_s=30)
     assert reply.ok
     wait_for(lambda: poses[-1].filter.value == "ukf", timeout_s=10, what="UKF poses")

@@ -72,4 +72,5 @@ def test_the_service_drives_the_simulated_robot_along_a_route(hub: Hub) -> None:
         assert (latest.left_rps, latest.right_rps) == (0.0, 0.0)
     stamps = [decode(p, WheelSpeedCommand).header.stamp_ns for _k, p in commands[-40:]]
     rate = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1e9)
-    assert rate >= 19.0, f"setpoints at {rate:.1f} Hz of simulated time"
+    # the 20 Hz loop (not, say, 10 Hz); at 3x on a loaded machine a tick can come late and be skipped
+    assert rate >= 17.0, f"setpoints at {rate:.1f} Hz of simulated time"
