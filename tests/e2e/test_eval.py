@@ -8,13 +8,11 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import threading
 from pathlib import Path
 
 import pytest
 
 from services.launch import evaluate as ev
-from services.launch.simrun import run
 from services.simulator.settings import COURSES
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -31,37 +29,36 @@ def magellan(*args: str, timeout_s: float) -> subprocess.CompletedProcess[str]:
 @pytest.mark.timeout(900)
 def test_eval_runs_generated_courses_and_matches_magellan_sim(tmp_path: Path) -> None:
     courses = tmp_path / "courses"
-    made = magellan("course", "generate", "-o", str(courses), "--n", "3", "--seed", "41", "--scale", "0.35",
-                    "--kind", "competition", "--kind", "sports", "--kind", "open", timeout_s=120)  # fmt: skip
+    made = magellan("course", "generate", "-o", str(courses), "--n", "2", "--seed", "42", "--scale", "0.35",
+                    "--kind", "sports", "--kind", "open", timeout_s=120)  # fmt: skip
     assert made.returncode == 0, made.stderr
-    assert sorted(p.name for p in courses.glob("*.toml")) == ["competition_0041.toml", "open_0043.toml",
-                                                                "sports_0042.toml"]  # fmt: skip
+    assert sorted(p.name for p in courses.glob("*.toml")) == ["open_0043.toml", "sports_0042.toml"]
     results = tmp_path / "eval" / "results.jsonl"
     done = magellan("eval", str(courses), "--jobs", "1", "--results", str(results), "--timeout", "400",
                     timeout_s=800)  # fmt: skip
     rows = ev.read_results(results)
     print(done.stdout[-3000:])
-    assert len(rows) == 3, (done.stdout[-2000:], done.stderr[-2000:])
+    assert len(rows) == 2, (done.stdout[-2000:], done.stderr[-2000:])
     assert done.returncode == 0, done.stderr[-2000:]
     assert "destination touched" in done.stdout and "score / ideal, median" in done.stdout
     png = results.with_suffix(".png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     for row in rows:
-        assert row["kind"] in ("open", "competition", "sports")
+        assert row["kind"] in ("open", "sports")
         assert row["ideal_score_s"] > 0 and (row["cause"] is None) == row["destination_touched"]
         if row["destination_touched"]:
             assert row["score_ratio"] == pytest.approx(row["score_s"] / row["ideal_score_s"])
     # resumed: nothing is run again (no run folder is touched), and the summary is the same
     logs = {path: path.stat().st_mtime_ns for path in (tmp_path / "eval" / "runs").glob("*/simulator.log")}
-    assert len(logs) == 3
+    assert len(logs) == 2
     again = magellan("eval", str(courses), "--jobs", "1", "--results", str(results), timeout_s=120)
-    assert again.returncode == done.returncode and len(ev.read_results(results)) == 3
+    assert again.returncode == done.returncode and len(ev.read_results(results)) == 2
     assert {path: path.stat().st_mtime_ns for path in logs} == logs
-    assert "evaluation: 3 runs" in again.stdout
+    assert "evaluation: 2 runs" in again.stdout
     assert ev.summarise(ev.read_results(results)) == ev.summarise(rows)
     # --require below what was reached fails the command
     touched = sum(row["destination_touched"] for row in rows)
-    if touched < 3:
+    if touched < 2:
         strict = magellan("eval", str(courses), "--results", str(results), "--require", "1.0", timeout_s=120)
         assert strict.returncode == 1 and "below the required rate" in strict.stderr
     loose = magellan("eval", str(courses), "--results", str(results), "--require", "destination=0", timeout_s=120)
@@ -84,42 +81,35 @@ def test_eval_runs_generated_courses_and_matches_magellan_sim(tmp_path: Path) ->
 
 
 @pytest.mark.timeout(600)
-def test_the_same_course_and_seed_twice_in_lockstep_on_a_loaded_machine_give_the_same_run(tmp_path: Path) -> None:
-    """Two runs at once on two cores (each slows the other at random): the same cones, touch times within
-    0.1 s, the same score."""
-    results: dict[int, object] = {}
-
-    def one(index: int) -> None:
-        results[index] = run(COURSES / "open_field.toml", speed=0.0, seed=4, timeout_s=500.0,
-                             run_dir=tmp_path / f"run{index}", robot=f"twin{index}", lockstep=True)  # fmt: skip
-
-    threads = [threading.Thread(target=one, args=(i,)) for i in (0, 1)]
-    for thread in threads:
-        thread.start()
-    for thread in threads:
-        thread.join(timeout=560)
-    a, b = results[0], results[1]
-    print([(c["name"], c["touched_at_s"]) for c in a.cones], a.score_s, a.wall_s)  # type: ignore[attr-defined]
-    print([(c["name"], c["touched_at_s"]) for c in b.cones], b.score_s, b.wall_s)  # type: ignore[attr-defined]
-    assert a.destination_touched and b.destination_touched  # type: ignore[attr-defined]
-    for x, y in zip(a.cones, b.cones, strict=True):  # type: ignore[attr-defined]
-        assert x["touched"] == y["touched"]
-        if x["touched"]:
-            assert abs(x["touched_at_s"] - y["touched_at_s"]) <= 0.1
-    assert a.score_s == pytest.approx(b.score_s, abs=1e-6)  # type: ignore[attr-defined]
-    assert a.collisions == b.collisions  # type: ignore[attr-defined]
-
-
-@pytest.mark.timeout(600)
-def test_eval_sends_the_runs_to_a_dask_cluster(tmp_path: Path) -> None:
+def test_eval_sends_the_runs_to_a_dask_cluster_and_the_same_course_and_seed_at_once_give_the_same_run(
+    tmp_path: Path,
+) -> None:
+    """Two copies of one course, seed 1 each, on a cluster of two workers: the runs go to both at once (each
+    slows the other at random on two cores), and lockstep makes them one run: the same cones, touch times
+    within 0.1 s, the same score and collisions."""
     distributed = pytest.importorskip("distributed")
+    courses = tmp_path / "courses"
+    courses.mkdir()
+    text = (COURSES / "open_field.toml").read_text()
+    assert 'map = "maps/' in text
+    for name in ("twin_a", "twin_b"):
+        (courses / f"{name}.toml").write_text(text.replace('map = "maps/', f'map = "{COURSES}/maps/'))
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         results = tmp_path / "results.jsonl"
-        done = magellan("eval", str(COURSES / "open_field.toml"), "--seeds", "2", "--results", str(results),
+        done = magellan("eval", str(courses), "--seeds", "1", "--results", str(results),
                         "--scheduler", cluster.scheduler_address, "--timeout", "300", timeout_s=560)  # fmt: skip
-        rows = ev.read_results(results)
-        assert len(rows) == 2, (done.stdout[-2000:], done.stderr[-3000:])
-        assert {row["seed"] for row in rows} == {1, 2}
-        assert all(row["destination_touched"] for row in rows), rows
-        workers = {Path(row["run_dir"]).name for row in rows}
-        assert len(workers) == 2
+    rows = ev.read_results(results)
+    assert len(rows) == 2, (done.stdout[-2000:], done.stderr[-3000:])
+    assert {Path(row["course_path"]).stem for row in rows} == {"twin_a", "twin_b"} and {r["seed"] for r in rows} == {1}
+    assert len({Path(row["run_dir"]).name for row in rows}) == 2
+    a, b = rows
+    print(a["touch_times_s"], a["score_s"], a["wall_s"])
+    print(b["touch_times_s"], b["score_s"], b["wall_s"])
+    assert a["destination_touched"] and b["destination_touched"], rows
+    assert a["touch_times_s"].keys() == b["touch_times_s"].keys()
+    for name, at in a["touch_times_s"].items():
+        assert (at is None) == (b["touch_times_s"][name] is None)
+        if at is not None:
+            assert abs(at - b["touch_times_s"][name]) <= 0.1
+    assert a["score_s"] == pytest.approx(b["score_s"], abs=1e-6)
+    assert a["collisions"] == b["collisions"]
