@@ -635,9 +635,7 @@ class Detector:
     ) -> list[Detection]:
         """Cones in ``bgr`` (or in its ``roi`` = x, y, w, h), nearest first."""
         search = self.search(bgr, camera, roi)
-        found = search.found
-        if self.verifier is not None:
-            found = found + self.second_look(search, self.verifier)
+        found = search.found if self.verifier is None else self.second_look(search, self.verifier)
         return sorted(found, key=lambda d: d.forward_m)
 
     def search(self, bgr: Image, camera: PinholeCamera, roi: tuple[int, int, int, int] | None = None) -> Search:
@@ -677,18 +675,22 @@ class Detector:
             refused += [_box(*row[:4]) for row in seeds.stats[1:] if row[cv2.CC_STAT_AREA] >= small]
         return Search(frame, similarity, found, refused)
 
-    def candidates(self, search: Search) -> list[tuple[verify.Box, float]]:
-        """Step 9's whole-cone boxes (full-frame pixels) and distances for what ``search`` refused; none without
-        the camera's height."""
+    def candidates(
+        self, search: Search, sources: list[verify.Box] | None = None, taken: list[verify.Box] | None = None
+    ) -> list[tuple[verify.Box, float]]:
+        """Step 9's whole-cone boxes (full-frame pixels) and distances for ``sources`` (the searched image's
+        pixels; what ``search`` refused by default), none overlapping ``taken`` (the cones it found by default);
+        none without the camera's height."""
         frame = search.frame
         camera, scale = frame.camera, frame.scale
         if camera.mount_height_m is None:
             return []
-        sources = [(frame.ox + x / scale, frame.oy + y / scale, w / scale, h / scale) for x, y, w, h in search.refused]
+        pieces = search.refused if sources is None else sources
         return verify.candidates(
-            sources, fx=camera.fx, fy=camera.fy, cy=camera.cy, mount_height_m=camera.mount_height_m,
+            [(frame.ox + x / scale, frame.oy + y / scale, w / scale, h / scale) for x, y, w, h in pieces],
+            fx=camera.fx, fy=camera.fy, cy=camera.cy, mount_height_m=camera.mount_height_m,
             shape=self.table.shape, max_distance_m=self.table.tracking.max_distance_m,
-            taken=[d.box for d in search.found],
+            taken=[d.box for d in search.found] if taken is None else taken,
         )  # fmt: skip
 
     def features(self, search: Search, box: verify.Box) -> NDArray[np.float32] | None:
@@ -704,24 +706,50 @@ class Detector:
         return verify.features(search.grey, search.similarity, search.lightness, local)
 
     def second_look(self, search: Search, verifier: verify.Verifier) -> list[Detection]:
-        """Step 9: the candidates ``verifier`` scores as cones, best first, none overlapping a better one."""
-        scored = []
-        for box, forward in self.candidates(search):
-            features = self.features(search, box)
-            if features is not None and (score := verifier.score(features)) > verifier.threshold:
-                scored.append((score, box, forward))
+        """Step 9: the cones steps 1-8 found, a short one grown to the whole cone its base stands for where
+        ``verifier`` scores that as a cone, and the candidates from what they refused that it scores as cones,
+        best first, none overlapping a better one."""
+        found = [self._grown(search, d, verifier) for d in search.found]
+        scored = [
+            (score, box, forward)
+            for box, forward in self.candidates(search, taken=[d.box for d in found])
+            if (score := self._score(search, box, verifier)) > verifier.threshold
+        ]
         scored.sort(key=lambda item: -item[0])
         kept: list[tuple[verify.Box, float]] = []
         for _score, box, forward in scored:
             if all(verify.iou(box, other) <= verify.KEPT_IOU for other, _ in kept):
                 kept.append((box, forward))
+        return found + [self._on_the_ground(search, box, forward) for box, forward in kept]
+
+    def _grown(self, search: Search, detection: Detection, verifier: verify.Verifier) -> Detection:
+        """``detection`` as the whole cone its lowest row stands for, where its box is ``verify.GROWN`` times
+        shorter than that cone and ``verifier`` scores the cone's box as one (the body below a band that no
+        rule joined to its top, a lit half); else as it was."""
+        frame = search.frame
+        x, y, w, h = detection.box
+        local = ((x - frame.ox) * frame.scale, (y - frame.oy) * frame.scale, w * frame.scale, h * frame.scale)
+        best: tuple[float, verify.Box, float] | None = None
+        for box, forward in self.candidates(search, [local], taken=[]):
+            if box[3] < verify.GROWN * h:
+                continue
+            score = self._score(search, box, verifier)
+            if score > verifier.threshold and (best is None or score > best[0]):
+                best = (score, box, forward)
+        return detection if best is None else self._on_the_ground(search, best[1], best[2])
+
+    def _score(self, search: Search, box: verify.Box, verifier: verify.Verifier) -> float:
+        features = self.features(search, box)
+        return -math.inf if features is None else verifier.score(features)
+
+    @staticmethod
+    def _on_the_ground(search: Search, box: verify.Box, forward: float) -> Detection:
+        """Step 9's cone: ``box`` standing on flat ground ``forward`` metres ahead."""
         camera = search.frame.camera
-        out = []
-        for (x, y, w, h), forward in kept:
-            box = (round(x), round(y), max(1, round(w)), max(1, round(h)))
-            bearing = math.atan((camera.cx - (x + w / 2.0)) / camera.fx)
-            out.append(Detection(box, 0, 0.0, h / w, forward, forward, bearing, True, "ground"))
-        return out
+        x, y, w, h = box
+        bearing = math.atan((camera.cx - (x + w / 2.0)) / camera.fx)
+        whole = (round(x), round(y), max(1, round(w)), max(1, round(h)))
+        return Detection(whole, 0, 0.0, h / w, forward, forward, bearing, True, "ground")
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,10 @@ height gives the distance, and the distance gives the whole cone's box
 (its height and base width); a piece narrower than that box may be its left
 or its right part, so three boxes are tried (centred, left-aligned,
 right-aligned). Every seed group's box is a source too (a region that
-leaked has its seeds on the cone).
+leaked has its seeds on the cone). A cone the rules did accept is a source
+too when its box is well short of the whole cone at its base (``GROWN``: a
+far cone's body below its lower band); the whole cone replaces it where
+the model agrees.
 
 A box is then judged on what is inside it, resized to a 24 x 40 window
 with a margin: a histogram of gradient orientations per 8 x 8 cell (the
@@ -60,6 +63,8 @@ FALSE_BUDGET = 0.008
 """False cones a frame the threshold allows, on images the model was not fitted on."""
 TAKEN_IOU = 0.2
 """A candidate overlapping a cone already found this much is that cone."""
+GROWN = 1.25
+"""A cone steps 1-8 found is looked at again as the whole cone at its base when that is this many times taller."""
 SAME_IOU = 0.7
 """Two candidates overlapping this much are one (the first kept)."""
 KEPT_IOU = 0.3

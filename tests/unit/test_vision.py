@@ -7,10 +7,11 @@ import math
 import cv2
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 
 from schemas.robot import RobotDescription
 from services.common.geomap import load_course
-from services.simulator.camera import Renderer
+from services.simulator.camera import ConeLabel, Renderer
 from services.simulator.settings import COURSES
 from services.simulator.world import World
 from services.tools.vision_dataset import camera_of, generate
@@ -319,21 +320,24 @@ def test_the_tracker_on_a_rendered_frame_sequence_follows_the_cone_then_resets_w
     assert tracker.update(found[0], t).tracking, "facing it again, a new track starts from the full frame"
 
 
-def test_a_cone_found_only_in_a_piece_is_found_whole_by_the_second_look() -> None:
-    """Step 9: the right half of a cone's lower body is all steps 4-7 see (its left half and top in a shadow as
-    dark as the ground, say); no shape rule accepts that piece, and the second look finds the cone it stands
-    for, its box whole and its distance from the ground under it."""
+def _open_field_cone(distance_m: float) -> tuple[NDArray[np.uint8], ConeLabel, PinholeCamera]:
+    """A day frame of the open field's cone at (15, 25), ``distance_m`` ahead, its label and the camera."""
     course, geomap = load_course(COURSES / "open_field.toml")
     robot = RobotDescription()
     renderer = Renderer(World(course, geomap), width_px=640, height_px=480, fx_px=robot.camera.fx_px,
                         mount_height_m=robot.camera.height_m, lighting="day", noise_sigma=3.0, jpeg_quality=90,
                         rng=np.random.default_rng(5))  # fmt: skip
-    camera = camera_of(renderer)
-    cone = (15.0, 25.0)
-    heading, distance = 0.3, 5.0
-    at = (cone[0] - distance * math.cos(heading), cone[1] - distance * math.sin(heading), heading)
+    cone, heading = (15.0, 25.0), 0.3
+    at = (cone[0] - distance_m * math.cos(heading), cone[1] - distance_m * math.sin(heading), heading)
     image, labels = renderer.render_labelled(at)
-    label = max(labels, key=lambda item: item.box[3])  # the cone 5 m ahead (farther ones show too)
+    return image, max(labels, key=lambda item: item.box[3]), camera_of(renderer)  # that cone (farther ones show too)
+
+
+def test_a_cone_found_only_in_a_piece_is_found_whole_by_the_second_look() -> None:
+    """Step 9: the right half of a cone's lower body is all steps 4-7 see (its left half and top in a shadow as
+    dark as the ground, say); no shape rule accepts that piece, and the second look finds the cone it stands
+    for, its box whole and its distance from the ground under it."""
+    image, label, camera = _open_field_cone(5.0)
     x, y, w, h = label.box
     spoiled = image.copy()
     grass = spoiled[y + h + 6 : y + h + 10, x : x + w].reshape(-1, 3).mean(axis=0)
@@ -346,3 +350,14 @@ def test_a_cone_found_only_in_a_piece_is_found_whole_by_the_second_look() -> Non
     assert found[0].distance_m == pytest.approx(math.hypot(label.forward_m, label.left_m), rel=0.1)
     whole = [d for d in Detector(TABLE).detect(image, camera) if iou(d.box, label.box) >= 0.5]
     assert [d.measure for d in whole] == ["height"], "a whole cone is the pipeline's own"
+
+
+def test_a_far_cone_whose_body_alone_steps_4_7_accept_is_grown_whole_by_the_second_look() -> None:
+    """At 13 m steps 4-7 join the cone's body below its lower band but not its top, and Eq. 26 measures that
+    body's box; the second look scores the whole cone its base stands for as a cone and reports that instead."""
+    image, label, camera = _open_field_cone(13.0)
+    alone = Detector(TABLE.model_copy(update={"second_look": False})).detect(image, camera)
+    assert len(alone) == 1 and not alone[0].whole and iou(alone[0].box, label.box) < 0.6, alone
+    found = Detector(TABLE).detect(image, camera)
+    assert len(found) == 1 and found[0].measure == "ground" and iou(found[0].box, label.box) > 0.8, found
+    assert found[0].distance_m == pytest.approx(math.hypot(label.forward_m, label.left_m), rel=0.1)
