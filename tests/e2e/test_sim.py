@@ -81,7 +81,10 @@ def test_magellan_sim_touches_the_destination_and_records_everything(tmp_path: P
     # log time is the simulated clock: the recording spans the simulated run, not the (shorter) wall time
     span_s = (max(log_times) - min(log_times)) / 1e9
     print(f"recording spans {span_s:.1f} s of log time; {sim_s:.1f} s simulated in {result['wall_s']:.1f} s wall")
-    assert abs(span_s - sim_s) <= 0.05 * sim_s + 2.0 and abs(span_s - result["wall_s"]) > 0.2 * sim_s
+    assert abs(span_s - sim_s) <= 0.05 * sim_s + 2.0
+    # and counts from the simulated clock's zero, not the epoch (the wall time need not differ: on a loaded
+    # machine the stack can fall back to about 1x whatever --speed asks)
+    assert max(log_times) <= (sim_s + 5.0) * 1e9, "log times are simulated, not wall-clock, nanoseconds"
     assert counts[f"{keys.ROUTE.key()}/foxglove"] >= 1 and counts[f"{keys.COSTMAP.key()}/foxglove"] >= 1
     assert (run_dir / "bridge.log").stat().st_size > 0 and "Foxglove: ws://" in (run_dir / "bridge.log").read_text()
     assert schemas[camera] == ("foxglove.CompressedImage", "jsonschema")
