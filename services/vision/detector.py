@@ -678,17 +678,19 @@ class Detector:
     def candidates(
         self, search: Search, sources: list[verify.Box] | None = None, taken: list[verify.Box] | None = None
     ) -> list[tuple[verify.Box, float]]:
-        """Step 9's whole-cone boxes (full-frame pixels) and distances for ``sources`` (the searched image's
-        pixels; what ``search`` refused by default), none overlapping ``taken`` (the cones it found by default);
-        none without the camera's height."""
+        """Step 9's whole-cone boxes and distances for the pieces ``sources`` (full-frame pixels, as the boxes
+        returned; what ``search`` refused by default), none overlapping ``taken`` (the cones it found by
+        default); none without the camera's height."""
         frame = search.frame
         camera, scale = frame.camera, frame.scale
         if camera.mount_height_m is None:
             return []
-        pieces = search.refused if sources is None else sources
+        if sources is None:
+            sources = [
+                (frame.ox + x / scale, frame.oy + y / scale, w / scale, h / scale) for x, y, w, h in search.refused
+            ]
         return verify.candidates(
-            [(frame.ox + x / scale, frame.oy + y / scale, w / scale, h / scale) for x, y, w, h in pieces],
-            fx=camera.fx, fy=camera.fy, cy=camera.cy, mount_height_m=camera.mount_height_m,
+            sources, fx=camera.fx, fy=camera.fy, cy=camera.cy, mount_height_m=camera.mount_height_m,
             shape=self.table.shape, max_distance_m=self.table.tracking.max_distance_m,
             taken=[d.box for d in search.found] if taken is None else taken,
         )  # fmt: skip
@@ -726,12 +728,9 @@ class Detector:
         """``detection`` as the whole cone its lowest row stands for, where its box is ``verify.GROWN`` times
         shorter than that cone and ``verifier`` scores the cone's box as one (the body below a band that no
         rule joined to its top, a lit half); else as it was."""
-        frame = search.frame
-        x, y, w, h = detection.box
-        local = ((x - frame.ox) * frame.scale, (y - frame.oy) * frame.scale, w * frame.scale, h * frame.scale)
         best: tuple[float, verify.Box, float] | None = None
-        for box, forward in self.candidates(search, [local], taken=[]):
-            if box[3] < verify.GROWN * h:
+        for box, forward in self.candidates(search, [_box(*detection.box)], taken=[]):
+            if box[3] < verify.GROWN * detection.box[3]:
                 continue
             score = self._score(search, box, verifier)
             if score > verifier.threshold and (best is None or score > best[0]):
