@@ -415,6 +415,11 @@ class _TomlLines:
         return None
 
 
+def toml_line(text: str, loc: tuple[str | int, ...]) -> int | None:
+    """The line of TOML ``text`` that defines the dotted path ``loc`` (or its longest defined prefix)."""
+    return _TomlLines(text).line_of(loc)
+
+
 def _split(dotted: str) -> list[str]:
     return [part.strip().strip("\"'") for part in dotted.split(".")]
 
@@ -445,7 +450,7 @@ def load_file(path: Path | str, model: type[M]) -> M:
         first = error.errors()[0]
         loc = tuple(first["loc"])
         field = ".".join(str(part) for part in loc) or "(top level)"
-        line = _TomlLines(text).line_of(loc)
+        line = toml_line(text, loc)
         more = f" (and {error.error_count() - 1} more)" if error.error_count() > 1 else ""
         raise FileError(path, line, f"{field}: {first['msg']}{more}") from error
 

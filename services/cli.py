@@ -803,7 +803,7 @@ def vision_eval(
     console.print(f"contact sheet of {tiles} misses and false cones (paper): {out}")
 
 
-def _fit_second_look(images: list[Any], table: Any, camera: Any) -> Any:
+def _fit_second_look(images: list[Any], table: Any, camera: Any, hidden: int) -> Any:
     """The second look's model fitted on ``images`` (``calibrate.fit_verifier``), or None (said why) when they
     cannot fit one: the rest of the calibration still holds."""
     from rich.progress import Progress as Bar  # noqa: PLC0415
@@ -817,7 +817,7 @@ def _fit_second_look(images: list[Any], table: Any, camera: Any) -> Any:
                 images, table, camera, progress=lambda done: bar.update(task, completed=done)
             )
         with console.status(f"fitting the second look on {len(y)} candidates ..."):
-            return calibrate.fit_verifier(x, y, origin)
+            return calibrate.fit_verifier(x, y, origin, hidden=hidden)
     except ValueError as error:
         errors.print(f"[yellow]the second look is not fitted ({error}); the file keeps the shipped one[/yellow]")
         return None
@@ -835,6 +835,9 @@ def vision_calibrate(
     samples: Annotated[Path | None, typer.Option(help="CSV of prior_m,true_m[,whole] for the distance fit")] = None,
     colour: Annotated[bool, typer.Option(help="fit the colour bounds (off: keep the shipped ones)")] = True,
     second_look: Annotated[bool, typer.Option(help="fit the second look's model (off: keep the shipped one)")] = True,
+    hidden: Annotated[
+        int, typer.Option(min=0, max=256, help="the second look's hidden units (0: logistic, for a few dozen photos)")
+    ] = 32,
     fx: Annotated[float | None, typer.Option(help="focal length, pixels, for images without intrinsics")] = None,
     category: Annotated[str | None, typer.Option(help="the cone category's name (default: found)")] = None,
 ) -> None:
@@ -870,7 +873,7 @@ def vision_calibrate(
                 )
             figures = (share_in, share_out)
             table = table.model_copy(update={"similarity": similarity})
-        verifier = _fit_second_look(images, table, camera) if second_look and images else None
+        verifier = _fit_second_look(images, table, camera, hidden) if second_look and images else None
         if verifier is not None:
             table = table.model_copy(update={"verifier": verifier})
         if samples is not None:

@@ -49,8 +49,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+from pydantic import ValidationError
 
-from schemas.files import FileError
+from schemas.files import FileError, toml_line
 from services.vision import verify
 from services.vision.detector import Detector, PinholeCamera
 from services.vision.evaluate import COUNT_VISIBLE, MATCH_IOU
@@ -311,19 +312,21 @@ def verifier_samples(
     return np.stack(rows), np.asarray(labels, np.int64), np.asarray(origin, np.int64)
 
 
-def fit_verifier(features: NDArray[np.float32], labels: NDArray[np.int64], origin: NDArray[np.int64]) -> VerifierModel:
-    """The second look's model and threshold (module docstring): the threshold from the background candidates
-    of every fifth of the images, each scored by a model fitted on the other four fifths."""
+def fit_verifier(
+    features: NDArray[np.float32], labels: NDArray[np.int64], origin: NDArray[np.int64], *, hidden: int = verify.HIDDEN
+) -> VerifierModel:
+    """The second look's model of ``hidden`` units (0: logistic) and its threshold (module docstring): the
+    threshold from the background candidates of every fifth of the images, each scored by a model fitted on the
+    other four fifths."""
     if len(set(origin.tolist())) < FOLDS or len(set(labels.tolist())) != 2:
         raise ValueError(f"fitting the second look needs at least {FOLDS} images with cones and background")
     held_out: list[NDArray[np.float64]] = []
     for fold in range(FOLDS):
         held = origin % FOLDS == fold
-        weights, bias = verify.fit(features[~held], labels[~held])
-        held_out.append(features[held & (labels == 0)] @ weights + bias)
+        model = verify.fit(features[~held], labels[~held], hidden=hidden)
+        held_out.append(model.scores(features[held & (labels == 0)]))
     threshold = verify.threshold_for(np.concatenate(held_out), len(set(origin.tolist())))
-    weights, bias = verify.fit(features, labels)
-    return VerifierModel(weights=[float(w) for w in weights], bias=bias, threshold=threshold)
+    return verify.fit(features, labels, hidden=hidden).model(threshold)
 
 
 def pairs_from_labels(
@@ -432,13 +435,30 @@ def write(path: Path, calibration: Calibration) -> None:
 
 def verifier_text(model: VerifierModel) -> str:
     """The ``[verifier]`` table of a calibration file (services/vision/verifier.toml is one on its own)."""
-    weights = [f"{w:.6g}" for w in model.weights]
-    rows = [", ".join(weights[k : k + 10]) for k in range(0, len(weights), 10)]
-    return "\n".join([
-        f"# the second look's model (verify.py): {len(weights)} weights, the bias, the score a cone needs",
-        "[verifier]", "weights = [", *(f"    {row}," for row in rows), "]",
-        f"bias = {model.bias:.6g}", f"threshold = {model.threshold:.6g}",
-    ]) + "\n"  # fmt: skip
+
+    def numbers(values: list[float], indent: str = "    ") -> list[str]:
+        text = [f"{v:.6g}" for v in values]
+        return [f"{indent}{', '.join(text[k : k + 10])}," for k in range(0, len(text), 10)]
+
+    units = len(model.hidden)
+    lines = [
+        f"# the second look's model (verify.py): {units} hidden units of {model.inputs} features each, their",
+        "# biases, the output's weights and bias, the score a cone needs",
+        "[verifier]",
+    ]
+    if units:
+        lines += ["hidden = ["]
+        for unit in model.hidden:
+            lines += ["    [", *numbers(unit, "        "), "    ],"]
+        lines += ["]", "hidden_bias = [", *numbers(model.hidden_bias), "]"]
+    lines += [
+        "weights = [",
+        *numbers(model.weights),
+        "]",
+        f"bias = {model.bias:.6g}",
+        f"threshold = {model.threshold:.6g}",
+    ]
+    return "\n".join(lines) + "\n"
 
 
 @dataclass(frozen=True)
@@ -454,7 +474,8 @@ class CalibrationFile:
 def read(path: Path) -> CalibrationFile:
     """The contents of a calibration file; ``FileError`` if it is not one."""
     try:
-        data = tomllib.loads(path.read_text())
+        text = path.read_text()
+        data = tomllib.loads(text)
         whole = tuple(float(v) for v in data["distance_coefficients"])
         body = tuple(float(v) for v in data["body_distance_coefficients"])
         if len(whole) != 3 or len(body) != 3:
@@ -468,12 +489,28 @@ def read(path: Path) -> CalibrationFile:
                     raise ValueError(f"similarity.{name} needs min, min_optimal, max_optimal, max")
                 channels[name] = Bounds(min=values[0], min_optimal=values[1], max_optimal=values[2], max=values[3])
             similarity = Similarity(**channels)
-        verifier = VerifierModel.model_validate(data["verifier"]) if "verifier" in data else None
-        if verifier is not None and len(verifier.weights) != verify.FEATURES:
-            raise ValueError(f"verifier.weights has {len(verifier.weights)} numbers, the second look {verify.FEATURES}")
+        verifier = _verifier(path, text, data["verifier"]) if "verifier" in data else None
+    except FileError:
+        raise
     except (OSError, tomllib.TOMLDecodeError, KeyError, TypeError, ValueError) as error:
         raise FileError(path, None, f"not a calibration file: {error}") from None
     return CalibrationFile((whole[0], whole[1], whole[2]), (body[0], body[1], body[2]), similarity, verifier)
+
+
+def _verifier(path: Path, text: str, table: object) -> VerifierModel:
+    """The ``[verifier]`` table of calibration file ``path``; ``FileError`` at its line if it does not fit."""
+    try:
+        model = VerifierModel.model_validate(table)
+    except ValidationError as error:
+        first = error.errors()[0]
+        loc = ("verifier", *first["loc"])
+        where = ".".join(str(part) for part in loc)
+        raise FileError(path, toml_line(text, loc), f"not a calibration file: {where}: {first['msg']}") from None
+    try:
+        verify.Verifier.of(model)  # its sizes fit the second look's features
+    except ValueError as error:
+        raise FileError(path, toml_line(text, ("verifier",)), f"not a calibration file: verifier: {error}") from None
+    return model
 
 
 def apply(table: VisionTable, found: CalibrationFile) -> VisionTable:

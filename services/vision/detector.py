@@ -216,12 +216,7 @@ class Detector:
         self.possible_a: NDArray[np.uint8] = np.asarray((self.table_la.reshape(256, 256) > 0.0).any(axis=0), np.uint8)
         self.possible_b: NDArray[np.uint8] = np.asarray((self.table_b.reshape(256, 256) > 0.0).any(axis=0), np.uint8)
         self.coefficients = {True: table.distance_coefficients, False: table.body_distance_coefficients}
-        model = table.verifier
-        self.verifier = (
-            verify.Verifier(np.asarray(model.weights, np.float64), model.bias, model.threshold)
-            if table.second_look
-            else None
-        )
+        self.verifier = verify.Verifier.of(table.verifier) if table.second_look else None
 
     def preprocess(self, bgr: Image) -> Image:
         """Step 1."""
@@ -712,14 +707,12 @@ class Detector:
         ``verifier`` scores that as a cone, and the candidates from what they refused that it scores as cones,
         best first, none overlapping a better one."""
         found = [self._grown(search, d, verifier) for d in search.found]
-        scored = [
-            (score, box, forward)
-            for box, forward in self.candidates(search, taken=[d.box for d in found])
-            if (score := self._score(search, box, verifier)) > verifier.threshold
-        ]
-        scored.sort(key=lambda item: -item[0])
+        boxes = self.candidates(search, taken=[d.box for d in found])
+        scores = self._scores(search, [box for box, _ in boxes], verifier)
+        order = np.argsort(-scores, kind="stable")
         kept: list[tuple[verify.Box, float]] = []
-        for _score, box, forward in scored:
+        for k in order[: int((scores > verifier.threshold).sum())]:
+            box, forward = boxes[k]
             if all(verify.iou(box, other) <= verify.KEPT_IOU for other, _ in kept):
                 kept.append((box, forward))
         return found + [self._on_the_ground(search, box, forward) for box, forward in kept]
@@ -728,18 +721,26 @@ class Detector:
         """``detection`` as the whole cone its lowest row stands for, where its box is ``verify.GROWN`` times
         shorter than that cone and ``verifier`` scores the cone's box as one (the body below a band that no
         rule joined to its top, a lit half); else as it was."""
-        best: tuple[float, verify.Box, float] | None = None
-        for box, forward in self.candidates(search, [_box(*detection.box)], taken=[]):
-            if box[3] < verify.GROWN * detection.box[3]:
-                continue
-            score = self._score(search, box, verifier)
-            if score > verifier.threshold and (best is None or score > best[0]):
-                best = (score, box, forward)
-        return detection if best is None else self._on_the_ground(search, best[1], best[2])
+        boxes = [
+            (box, forward)
+            for box, forward in self.candidates(search, [_box(*detection.box)], taken=[])
+            if box[3] >= verify.GROWN * detection.box[3]
+        ]
+        scores = self._scores(search, [box for box, _ in boxes], verifier)
+        if not boxes or scores.max() <= verifier.threshold:
+            return detection
+        box, forward = boxes[int(np.argmax(scores))]
+        return self._on_the_ground(search, box, forward)
 
-    def _score(self, search: Search, box: verify.Box, verifier: verify.Verifier) -> float:
-        features = self.features(search, box)
-        return -math.inf if features is None else verifier.score(features)
+    def _scores(self, search: Search, boxes: Sequence[verify.Box], verifier: verify.Verifier) -> NDArray[np.float64]:
+        """``verifier``'s score of each box, -inf for one too small to judge."""
+        features = [self.features(search, box) for box in boxes]
+        judged = [k for k, f in enumerate(features) if f is not None]
+        rows = [f for f in features if f is not None]
+        scores = np.full(len(boxes), -math.inf)
+        if rows:
+            scores[judged] = verifier.scores(np.stack(rows))
+        return scores
 
     @staticmethod
     def _on_the_ground(search: Search, box: verify.Box, forward: float) -> Detection:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import tomllib
 from pathlib import Path
 
@@ -120,15 +121,38 @@ SHIPPED_VERIFIER = Path(__file__).parent / "verifier.toml"
 
 
 class VerifierModel(Section):
-    """The second look's linear model (``verify.py``): weights of its features, bias and the score a cone needs."""
+    """The second look's model (``verify.py``): its hidden units' weights of the features and biases (none: the
+    logistic model on the features), the output's weights, bias and the score a cone needs."""
 
+    hidden: list[list[float]] = Field(default_factory=list, max_length=256)
+    hidden_bias: list[float] = Field(default_factory=list, max_length=256)
     weights: list[float] = Field(min_length=1, max_length=4096)
     bias: float
     threshold: float
 
+    @model_validator(mode="after")
+    def _layers_fit(self) -> VerifierModel:
+        if len(self.hidden_bias) != len(self.hidden):
+            raise ValueError(f"{len(self.hidden)} hidden units but {len(self.hidden_bias)} hidden biases")
+        if self.hidden and len(self.weights) != len(self.hidden):
+            raise ValueError(f"{len(self.hidden)} hidden units but {len(self.weights)} output weights")
+        if len({len(unit) for unit in self.hidden}) > 1:
+            raise ValueError("the hidden units have weights of different lengths")
+        return self
+
+    @property
+    def inputs(self) -> int:
+        """The features the model reads."""
+        return len(self.hidden[0]) if self.hidden else len(self.weights)
+
 
 def shipped_verifier() -> VerifierModel:
-    """The model this checkout ships (``SHIPPED_VERIFIER``)."""
+    """The model this checkout ships (``SHIPPED_VERIFIER``), a copy of its own to each table."""
+    return _shipped_verifier().model_copy(deep=True)
+
+
+@functools.cache
+def _shipped_verifier() -> VerifierModel:
     return VerifierModel.model_validate(tomllib.loads(SHIPPED_VERIFIER.read_text())["verifier"])
 
 

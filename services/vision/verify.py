@@ -1,5 +1,5 @@
 """(Ours) A second look at what the paper's pipeline refused: cones hypothesised on the ground plane from the
-pieces it did find, each verified by a linear model on gradient and colour features.
+pieces it did find, each verified by a small neural network on gradient and colour features.
 
 Steps 4-7 find most cones whole. What they miss is mostly a cone found in
 pieces that no shape rule accepts: its lit half without its dark half, the
@@ -21,20 +21,24 @@ with a margin: a histogram of gradient orientations per 8 x 8 cell (the
 cone's slanted sides and its bands' edges; Dalal and Triggs' HOG, each
 cell normalised on its own), Algorithm 1's similarity on a 6 x 10 grid (where
 the orange is) and the lightness on the same grid, standardised (where the
-white bands are). A logistic model of those features, fitted by ``magellan
-vision calibrate`` on labelled photos (``fit``: the candidates of every
-image, positive where one covers a labelled cone, and the labelled boxes
-jittered), gives a score; a box above the fitted threshold is a cone.
-The threshold is chosen on a fifth of the images that the model was not
-fitted on, for at most ``FALSE_BUDGET`` false cones a frame there.
+white bands are). A model of those features, one hidden layer of
+``HIDDEN`` tanh units and a logistic output, fitted by ``magellan vision
+calibrate`` on labelled photos (``fit``: the candidates of every image,
+positive where one covers a labelled cone, and the labelled boxes
+jittered), gives a score; a box above the fitted threshold is a cone. The
+threshold is chosen on a fifth of the images that the model was not fitted
+on, for at most ``FALSE_BUDGET`` false cones a frame there. (The hidden
+layer, against the logistic model on the same features that stood here
+before: on the tuning split's held-out fifths, 92.2 % of the cone samples
+above the threshold against 86.8 %, at the same false budget; the README's
+figures.)
 
 Nothing here needs a library beyond numpy and OpenCV's gradients: the
-model is 256 numbers in the calibration file.
+model is about 8 300 numbers in the calibration file.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -42,7 +46,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from services.vision.settings import Shape
+from services.vision.settings import Shape, VerifierModel
 
 Box = tuple[float, float, float, float]
 """x, y, width, height."""
@@ -59,12 +63,17 @@ PLATE_M = 0.03
 """A cone's orange ends this far above the ground (its base plate; none: 1.5 cm off, well inside the slack)."""
 MAX_CANDIDATES = 40
 """Candidates judged per frame at most, the largest pieces' first."""
-FALSE_BUDGET = 0.008
+FALSE_BUDGET = 0.012
 """False cones a frame the threshold allows, on images the model was not fitted on."""
 TAKEN_IOU = 0.2
 """A candidate overlapping a cone already found this much is that cone."""
 GROWN = 1.25
 """A cone steps 1-8 found is looked at again as the whole cone at its base when that is this many times taller."""
+HIDDEN = 32
+"""Tanh units of the model's hidden layer."""
+STEPS = 600
+RATE = 0.01
+"""Adam's steps over all the samples and its step size."""
 SAME_IOU = 0.7
 """Two candidates overlapping this much are one (the first kept)."""
 KEPT_IOU = 0.3
@@ -86,20 +95,55 @@ def iou(a: Sequence[float], b: Sequence[float]) -> float:
 
 @dataclass(frozen=True)
 class Verifier:
-    """The fitted model: ``score = weights . features + bias``, a cone above ``threshold``."""
+    """The fitted model: ``score = weights . tanh(hidden features + hidden_bias) + bias``, a cone above
+    ``threshold``; without a hidden layer (``hidden`` None, a calibration file of before) the logistic model
+    ``weights . features + bias``."""
 
     weights: NDArray[np.float64]
     bias: float
     threshold: float
+    hidden: NDArray[np.float64] | None = None
+    """Per unit, its weights of the features (units x ``FEATURES``)."""
+    hidden_bias: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
-        if self.weights.shape != (FEATURES,):
-            raise ValueError(f"a verifier has {FEATURES} weights, not {self.weights.shape[0]}")
-        if not (np.isfinite(self.weights).all() and math.isfinite(self.bias) and math.isfinite(self.threshold)):
+        inputs = FEATURES if self.hidden is None else self.hidden.shape[0]
+        if self.weights.shape != (inputs,):
+            raise ValueError(f"a verifier has {inputs} weights, not {self.weights.shape[0]}")
+        numbers = [self.weights, np.array([self.bias, self.threshold])]
+        if self.hidden is not None:
+            if self.hidden.ndim != 2 or self.hidden.shape[1] != FEATURES:
+                raise ValueError(f"a verifier's hidden units have {FEATURES} weights each, not {self.hidden.shape[1:]}")
+            if self.hidden_bias is None or self.hidden_bias.shape != (self.hidden.shape[0],):
+                raise ValueError("a verifier's hidden units need one bias each")
+            numbers += [self.hidden, self.hidden_bias]
+        if not all(np.isfinite(n).all() for n in numbers):
             raise ValueError("a verifier's numbers must be finite")
 
+    @classmethod
+    def of(cls, model: VerifierModel) -> Verifier:
+        """The model a calibration file's ``[verifier]`` table describes; ``ValueError`` if its sizes do not fit."""
+        hidden = np.asarray(model.hidden, np.float64) if model.hidden else None
+        hidden_bias = np.asarray(model.hidden_bias, np.float64) if model.hidden else None
+        return cls(np.asarray(model.weights, np.float64), model.bias, model.threshold, hidden, hidden_bias)
+
+    def model(self, threshold: float) -> VerifierModel:
+        """The calibration file's table of this model with ``threshold``."""
+        hidden = [] if self.hidden is None else self.hidden.tolist()
+        hidden_bias = [] if self.hidden_bias is None else self.hidden_bias.tolist()
+        return VerifierModel(
+            hidden=hidden, hidden_bias=hidden_bias, weights=self.weights.tolist(), bias=self.bias, threshold=threshold
+        )
+
+    def scores(self, features: NDArray[np.float32]) -> NDArray[np.float64]:
+        """The scores of candidates' features (one row each)."""
+        inner = features
+        if self.hidden is not None and self.hidden_bias is not None:
+            inner = np.tanh(features @ self.hidden.T + self.hidden_bias)
+        return np.asarray(inner @ self.weights + self.bias, np.float64)
+
     def score(self, features: NDArray[np.float32]) -> float:
-        return float(features @ self.weights) + self.bias
+        return float(self.scores(features[None, :])[0])
 
 
 def candidates(
@@ -172,26 +216,48 @@ def _gradients(window: NDArray[np.uint8]) -> NDArray[np.float64]:
 
 
 def fit(
-    x: NDArray[np.float32], y: NDArray[np.int64], *, l2: float = 1e-3, steps: int = 400
-) -> tuple[NDArray[np.float64], float]:
-    """L2-regularised logistic regression, the two classes weighing the same (Adam on standardised features,
-    from zero: the same samples give the same model); weights on the raw features and the bias."""
+    x: NDArray[np.float32], y: NDArray[np.int64], *, hidden: int = HIDDEN, l2: float = 1e-3, steps: int = STEPS
+) -> Verifier:
+    """The model of ``hidden`` tanh units (0: logistic regression) minimising the L2-regularised cross-entropy,
+    the two classes weighing the same: Adam on standardised features from a seeded start, so the same samples
+    give the same model; its threshold 0 (``threshold_for`` chooses one)."""
     if len(set(y.tolist())) != 2:
         raise ValueError("fitting a verifier needs cone and background candidates")
     mean, spread = x.mean(axis=0).astype(np.float64), x.std(axis=0).astype(np.float64) + 1e-3
     mean[-1], spread[-1] = 0.0, 1.0  # the constant feature stays the intercept
     z = (x - mean) / spread
-    w = np.zeros(x.shape[1])
-    m, v = np.zeros_like(w), np.zeros_like(w)
+    rng = np.random.default_rng(0)
+    if hidden:
+        params = [rng.normal(0.0, x.shape[1] ** -0.5, (x.shape[1], hidden)), np.zeros(hidden),
+                  rng.normal(0.0, hidden**-0.5, hidden), np.zeros(1)]  # fmt: skip
+    else:
+        params = [np.zeros(x.shape[1]), np.zeros(1)]
+    moments = [(np.zeros_like(p), np.zeros_like(p)) for p in params]
     share = float(y.mean())
-    weight = np.where(y == 1, 0.5 / share, 0.5 / (1.0 - share))
+    weight = np.where(y == 1, 0.5 / share, 0.5 / (1.0 - share)) / len(y)
     for t in range(1, steps + 1):
-        p = 1.0 / (1.0 + np.exp(-np.clip(z @ w, -30, 30)))
-        g = z.T @ ((p - y) * weight) / len(y) + l2 * w
-        m = 0.9 * m + 0.1 * g
-        v = 0.999 * v + 0.001 * g * g
-        w -= 0.05 * (m / (1 - 0.9**t)) / (np.sqrt(v / (1 - 0.999**t)) + 1e-8)
-    return w / spread, float(-(mean / spread) @ w)
+        if hidden:
+            inner = np.tanh(z @ params[0] + params[1])
+            logit = inner @ params[2] + params[3][0]
+        else:
+            logit = z @ params[0]
+        residual = (1.0 / (1.0 + np.exp(-np.clip(logit, -30, 30))) - y) * weight
+        if hidden:
+            back = np.outer(residual, params[2]) * (1.0 - inner * inner)
+            grads = [z.T @ back + l2 * params[0], back.sum(axis=0), inner.T @ residual + l2 * params[2],
+                     np.array([residual.sum()])]  # fmt: skip
+        else:
+            grads = [z.T @ residual + l2 * params[0], np.zeros(1)]
+        for k, g in enumerate(grads):
+            m, v = moments[k]
+            m[:] = 0.9 * m + 0.1 * g
+            v[:] = 0.999 * v + 0.001 * g * g
+            params[k] = params[k] - RATE * (m / (1 - 0.9**t)) / (np.sqrt(v / (1 - 0.999**t)) + 1e-8)
+    if not hidden:
+        return Verifier(params[0] / spread, float(-(mean / spread) @ params[0]), 0.0)
+    # standardising folded into the hidden units: tanh(((x - mean) / spread) W + b) = tanh(x W' + b')
+    units = params[0] / spread[:, None]
+    return Verifier(params[2], float(params[3][0]), 0.0, units.T.copy(), params[1] - (mean / spread) @ params[0])
 
 
 def threshold_for(scores: NDArray[np.float64], frames: int, budget: float = FALSE_BUDGET) -> float:

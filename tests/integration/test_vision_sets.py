@@ -50,7 +50,8 @@ def test_a_rendered_folder_is_calibrated_and_evaluated_and_the_fit_recovers_the_
     table = calibrate.apply(VisionTable(), calibrate.read(output))
     assert table.similarity != VisionTable().similarity, "the bounds are fitted, not the shipped ones"
     assert "second look: fitted" in fitted.stdout, fitted.stdout
-    assert len(table.verifier.weights) == verify.FEATURES and table.verifier != VisionTable().verifier
+    assert table.verifier.inputs == verify.FEATURES and len(table.verifier.hidden) == verify.HIDDEN
+    assert table.verifier != VisionTable().verifier
     seg = table.segmentation
     # the renderer's cone orange in each of its lights is cone-coloured, its chroma inside the optimal ranges;
     # its sky, grounds and walls are not cone

@@ -57,25 +57,41 @@ def test_features_are_finite_of_the_declared_length_and_see_the_colour_where_it_
     assert verify.features(grey, similarity, lightness, (10.0, 10.0, 0.5, 1.0)) is None, "too small to judge"
 
 
-def test_the_fit_separates_two_classes_and_the_threshold_keeps_to_its_budget() -> None:
+@pytest.mark.parametrize("hidden", [0, verify.HIDDEN])
+def test_the_fit_separates_two_classes_and_the_threshold_keeps_to_its_budget(hidden: int) -> None:
     rng = np.random.default_rng(3)
     n = 400
     y = (np.arange(n) % 4 == 0).astype(np.int64)  # a quarter are cones
-    x = rng.normal(0.0, 1.0, (n, 6)).astype(np.float32)
+    x = rng.normal(0.0, 1.0, (n, verify.FEATURES)).astype(np.float32)
     x[:, 0] += 4.0 * y  # one feature tells them apart
     x[:, -1] = 1.0
-    weights, bias = verify.fit(x, y)
-    scores = x @ weights + bias
+    model = verify.fit(x, y, hidden=hidden)
+    scores = model.scores(x)
     assert ((scores > 0) == (y == 1)).mean() > 0.9
-    assert weights[0] > 5 * np.abs(weights[1:5]).max(), "the telling feature carries the model"
-    again = verify.fit(x, y)
-    assert np.array_equal(again[0], weights) and again[1] == bias, "the same samples, the same model"
+    assert model.score(x[0]) == pytest.approx(scores[0])
+    lifted = x.copy()
+    lifted[:, 0] += 1.0
+    assert (model.scores(lifted) > scores).mean() > 0.9, "more of the telling feature, more of a cone"
+    again = verify.fit(x, y, hidden=hidden)
+    assert np.array_equal(again.scores(x), scores), "the same samples, the same model"
     background = scores[y == 0]
     threshold = verify.threshold_for(background, frames=100, budget=0.05)
     assert (background > threshold).sum() <= 5
     assert verify.threshold_for(np.zeros(0), frames=10) == 0.0
     with pytest.raises(ValueError, match="cone and background"):
-        verify.fit(x, np.ones(n, np.int64))
+        verify.fit(x, np.ones(n, np.int64), hidden=hidden)
+
+
+def test_a_model_with_a_hidden_layer_scores_through_its_units_and_round_trips_its_table() -> None:
+    units = np.zeros((2, verify.FEATURES))
+    units[0, 0], units[1, 1] = 1.0, -1.0
+    model = verify.Verifier(np.array([2.0, 1.0]), -0.5, 0.25, units, np.array([0.0, 0.5]))
+    features = np.zeros(verify.FEATURES, np.float32)
+    features[0], features[1] = 0.3, 0.2
+    assert model.score(features) == pytest.approx(2.0 * math.tanh(0.3) + math.tanh(0.5 - 0.2) - 0.5)
+    again = verify.Verifier.of(model.model(0.25))
+    assert again.hidden is not None and np.array_equal(again.hidden, units)
+    assert again.score(features) == model.score(features) and again.threshold == 0.25
 
 
 def test_a_verifier_refuses_numbers_that_do_not_fit() -> None:
@@ -83,5 +99,11 @@ def test_a_verifier_refuses_numbers_that_do_not_fit() -> None:
         verify.Verifier(np.zeros(3), 0.0, 1.0)
     with pytest.raises(ValueError, match="finite"):
         verify.Verifier(np.full(verify.FEATURES, math.nan), 0.0, 1.0)
+    with pytest.raises(ValueError, match="hidden units have"):
+        verify.Verifier(np.zeros(2), 0.0, 1.0, np.zeros((2, 5)), np.zeros(2))
+    with pytest.raises(ValueError, match="one bias each"):
+        verify.Verifier(np.zeros(2), 0.0, 1.0, np.zeros((2, verify.FEATURES)), np.zeros(3))
+    with pytest.raises(ValueError, match="2 weights, not 3"):
+        verify.Verifier(np.zeros(3), 0.0, 1.0, np.zeros((2, verify.FEATURES)), np.zeros(2))
     model = verify.Verifier(np.ones(verify.FEATURES), -1.0, 0.0)
     assert model.score(np.ones(verify.FEATURES, np.float32)) == verify.FEATURES - 1.0

@@ -15,6 +15,7 @@ from services.simulator.camera import ConeLabel, Renderer
 from services.simulator.settings import COURSES
 from services.simulator.world import World
 from services.tools.vision_dataset import camera_of, generate
+from services.vision import verify
 from services.vision.calibrate import Calibration, fit, read, write
 from services.vision.detector import (
     Detection,
@@ -270,14 +271,28 @@ def test_calibration_fits_robustly_and_round_trips(tmp_path) -> None:
     similarity = Similarity(L=Bounds(min=1, min_optimal=20, max_optimal=200, max=250),
                             a=Bounds(min=140, min_optimal=160, max_optimal=230, max=250),
                             b=Bounds(min=150, min_optimal=170, max_optimal=210, max=230))  # fmt: skip
+    units = np.random.default_rng(5).normal(0.0, 0.1, (3, verify.FEATURES))
+    model = verify.Verifier(np.array([1.0, -2.0, 0.5]), 0.25, 1.5, units, np.array([0.1, 0.0, -0.1])).model(1.5)
     path = tmp_path / "calibration.toml"
-    write(path, Calibration(found.coefficients, found.body_coefficients, 80, 0.01, similarity, (0.9, 0.01)))
+    write(path, Calibration(found.coefficients, found.body_coefficients, 80, 0.01, similarity, (0.9, 0.01), model))
+    text = path.read_text()
     back = read(path)
     assert back.body_coefficients == pytest.approx(found.body_coefficients, abs=1e-5)
     assert back.coefficients == pytest.approx(found.coefficients, abs=1e-5)
     assert back.similarity == similarity
-    path.write_text(path.read_text().replace("b = [150.0", "b = [250.0"))
+    assert back.verifier is not None and np.allclose(back.verifier.hidden, units, rtol=1e-5, atol=1e-7)
+    assert back.verifier.weights == model.weights and back.verifier.threshold == 1.5
+    path.write_text(text.replace("b = [150.0", "b = [250.0"))
     with pytest.raises(ValueError, match=r"calibration\.toml: not a calibration file"):
+        read(path)
+    path.write_text(text.replace("hidden_bias = [\n    0.1, 0, -0.1,", "hidden_bias = [\n    0.1, 0,"))
+    with pytest.raises(
+        ValueError, match=r"calibration\.toml:\d+: not a calibration file: verifier: .*3 hidden units but 2"
+    ):
+        read(path)
+    short = text.replace("[verifier]\nhidden = [\n    [\n", "[verifier]\nhidden = [\n    [\n        0.5,\n", 1)
+    path.write_text(short)
+    with pytest.raises(ValueError, match=r"not a calibration file: .*different lengths"):
         read(path)
 
 
