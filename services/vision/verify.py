@@ -185,18 +185,26 @@ def features(gray: NDArray[np.uint8], similarity: NDArray[np.float32], lightness
     if x1 - x0 < 2 or y1 - y0 < 2:
         return None
     rows, cols = gray.shape
-    pad = max(0, -x0, -y0, x1 - cols, y1 - rows)
-    grey_in, similarity_in, lightness_in = gray, similarity, lightness
-    if pad:
-        grey_in = np.asarray(cv2.copyMakeBorder(gray, pad, pad, pad, pad, cv2.BORDER_REPLICATE), np.uint8)
+    cx0, cy0, cx1, cy1 = max(0, x0), max(0, y0), min(cols, x1), min(rows, y1)
+    if cx1 <= cx0 or cy1 <= cy0:
+        return None
+    grey_in, similarity_in, lightness_in = (
+        gray[cy0:cy1, cx0:cx1],
+        similarity[cy0:cy1, cx0:cx1],
+        lightness[cy0:cy1, cx0:cx1],
+    )
+    if (cx0, cy0, cx1, cy1) != (x0, y0, x1, y1):  # off the image: only the crop is padded
+        top, bottom, left, right = cy0 - y0, y1 - cy1, cx0 - x0, x1 - cx1
+        grey_in = np.asarray(cv2.copyMakeBorder(grey_in, top, bottom, left, right, cv2.BORDER_REPLICATE), np.uint8)
         similarity_in = np.asarray(
-            cv2.copyMakeBorder(similarity, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0), np.float32
+            cv2.copyMakeBorder(similarity_in, top, bottom, left, right, cv2.BORDER_CONSTANT, value=0), np.float32
         )
-        lightness_in = np.asarray(cv2.copyMakeBorder(lightness, pad, pad, pad, pad, cv2.BORDER_REPLICATE), np.uint8)
-        x0, y0, x1, y1 = x0 + pad, y0 + pad, x1 + pad, y1 + pad
-    window = np.asarray(cv2.resize(grey_in[y0:y1, x0:x1], WINDOW, interpolation=cv2.INTER_AREA), np.uint8)
-    colour = cv2.resize(similarity_in[y0:y1, x0:x1], GRID, interpolation=cv2.INTER_AREA).ravel()
-    light = cv2.resize(lightness_in[y0:y1, x0:x1].astype(np.float32), GRID, interpolation=cv2.INTER_AREA).ravel()
+        lightness_in = np.asarray(
+            cv2.copyMakeBorder(lightness_in, top, bottom, left, right, cv2.BORDER_REPLICATE), np.uint8
+        )
+    window = np.asarray(cv2.resize(grey_in, WINDOW, interpolation=cv2.INTER_AREA), np.uint8)
+    colour = cv2.resize(similarity_in, GRID, interpolation=cv2.INTER_AREA).ravel()
+    light = cv2.resize(lightness_in.astype(np.float32), GRID, interpolation=cv2.INTER_AREA).ravel()
     light = (light - light.mean()) / (light.std() + 8.0)
     return np.concatenate([_gradients(window), colour, light, [1.0]]).astype(np.float32)
 

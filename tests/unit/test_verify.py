@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 
@@ -55,6 +56,18 @@ def test_features_are_finite_of_the_declared_length_and_see_the_colour_where_it_
     colour = slice(verify.FEATURES - 1 - 2 * 60, verify.FEATURES - 1 - 60)
     assert inside[colour].mean() > 0.5 > outside[colour].mean() == 0.0
     assert verify.features(grey, similarity, lightness, (10.0, 10.0, 0.5, 1.0)) is None, "too small to judge"
+    assert verify.features(grey, similarity, lightness, (400.0, 10.0, 30.0, 60.0)) is None, "wholly off the image"
+    # off the image's edge, as if the image went on: its edge rows repeated, no similarity
+    grey[:, :5] = np.arange(rows, dtype=np.uint8)[:, None]
+    similarity[40:100, 0:20] = 0.7
+    lightness[:30, :] = 200
+    bigger = (
+        cv2.copyMakeBorder(grey, 40, 40, 40, 40, cv2.BORDER_REPLICATE),
+        cv2.copyMakeBorder(similarity, 40, 40, 40, 40, cv2.BORDER_CONSTANT, value=0),
+        cv2.copyMakeBorder(lightness, 40, 40, 40, 40, cv2.BORDER_REPLICATE),
+    )
+    cut = verify.features(grey, similarity, lightness, (-10.0, -20.0, 30.0, 60.0))
+    assert np.array_equal(cut, verify.features(*bigger, (30.0, 20.0, 30.0, 60.0)))
 
 
 @pytest.mark.parametrize("hidden", [0, verify.HIDDEN])
