@@ -681,9 +681,12 @@ class Detector:
         if camera.mount_height_m is None:
             return []
         if sources is None:
-            sources = [
-                (frame.ox + x / scale, frame.oy + y / scale, w / scale, h / scale) for x, y, w, h in search.refused
+            t_g, shape = self.table.segmentation.t_g, self.table.shape
+            pieces = [
+                *search.refused,
+                *(f for r in search.refused for f in verify.feet(search.similarity, r, t_g, shape)),
             ]
+            sources = [(frame.ox + x / scale, frame.oy + y / scale, w / scale, h / scale) for x, y, w, h in pieces]
         return verify.candidates(
             sources, fx=camera.fx, fy=camera.fy, cy=camera.cy, mount_height_m=camera.mount_height_m,
             shape=self.table.shape, max_distance_m=self.table.tracking.max_distance_m,
@@ -692,15 +695,19 @@ class Detector:
 
     def features(self, search: Search, box: verify.Box) -> NDArray[np.float32] | None:
         """Step 9's features of a full-frame box, from the searched part of the frame."""
+        rows, judged = self.features_of(search, [box])
+        return rows[0] if judged else None
+
+    def features_of(self, search: Search, boxes: Sequence[verify.Box]) -> tuple[NDArray[np.float32], list[int]]:
+        """Step 9's features of full-frame boxes (``verify.features_of``)."""
         frame = search.frame
         if search.grey is None:
             search.grey = np.asarray(cv2.cvtColor(frame.image, cv2.COLOR_BGR2GRAY), np.uint8)
             search.lightness = np.ascontiguousarray(frame.lab[:, :, 0])
         assert search.lightness is not None
-        x, y, w, h = box
         s = frame.scale
-        local = ((x - frame.ox) * s, (y - frame.oy) * s, w * s, h * s)
-        return verify.features(search.grey, search.similarity, search.lightness, local)
+        local = [((x - frame.ox) * s, (y - frame.oy) * s, w * s, h * s) for x, y, w, h in boxes]
+        return verify.features_of(search.grey, search.similarity, search.lightness, local)
 
     def second_look(self, search: Search, verifier: verify.Verifier) -> list[Detection]:
         """Step 9: the cones steps 1-8 found, a short one grown to the whole cone its base stands for where
@@ -734,12 +741,10 @@ class Detector:
 
     def _scores(self, search: Search, boxes: Sequence[verify.Box], verifier: verify.Verifier) -> NDArray[np.float64]:
         """``verifier``'s score of each box, -inf for one too small to judge."""
-        features = [self.features(search, box) for box in boxes]
-        judged = [k for k, f in enumerate(features) if f is not None]
-        rows = [f for f in features if f is not None]
+        rows, judged = self.features_of(search, boxes)
         scores = np.full(len(boxes), -math.inf)
-        if rows:
-            scores[judged] = verifier.scores(np.stack(rows))
+        if judged:
+            scores[judged] = verifier.scores(rows)
         return scores
 
     @staticmethod

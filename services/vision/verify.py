@@ -11,7 +11,9 @@ height gives the distance, and the distance gives the whole cone's box
 (its height and base width); a piece narrower than that box may be its left
 or its right part, so three boxes are tried (centred, left-aligned,
 right-aligned). Every seed group's box is a source too (a region that
-leaked has its seeds on the cone). A cone the rules did accept is a source
+leaked has its seeds on the cone), and so are the feet of a piece much
+wider than a cone (``feet``: a cone merged with the orange car or wall
+behind it stands where the piece's lowest rows are cone-coloured). A cone the rules did accept is a source
 too when its box is well short of the whole cone at its base (``GROWN``: a
 far cone's body below its lower band); the whole cone replaces it where
 the model agrees.
@@ -61,7 +63,7 @@ MARGIN = (0.25, 0.1)
 """Around a candidate's box, of its width and height."""
 PLATE_M = 0.03
 """A cone's orange ends this far above the ground (its base plate; none: 1.5 cm off, well inside the slack)."""
-MAX_CANDIDATES = 40
+MAX_CANDIDATES = 60
 """Candidates judged per frame at most, the largest pieces' first."""
 FALSE_BUDGET = 0.012
 """False cones a frame the threshold allows, on images the model was not fitted on."""
@@ -74,6 +76,12 @@ HIDDEN = 32
 STEPS = 600
 RATE = 0.01
 """Adam's steps over all the samples and its step size."""
+FOOT_ROWS = 0.05
+"""Of a wide piece's height, its lowest rows: where its feet are looked for."""
+WIDE = 1.5
+"""A piece this many times wider than a cone of its height is looked at for its feet."""
+_BLOCK = 64
+"""Candidates compared with one another at a time."""
 SAME_IOU = 0.7
 """Two candidates overlapping this much are one (the first kept)."""
 KEPT_IOU = 0.3
@@ -153,31 +161,113 @@ def candidates(
     """Whole-cone boxes (and their forward distances) that the pieces in ``sources`` would belong to, standing
     on flat ground, largest pieces first; none overlapping a box in ``taken`` (cones already found) or much
     like one before it."""
-    out: list[tuple[Box, float]] = []
-    for x, y, w, h in sorted(sources, key=lambda s: -s[2] * s[3]):
-        below = y + h - cy  # the piece's lowest row, under the horizon
-        if below <= 2:
-            continue
+    if not len(sources):
+        return []
+    pieces = np.asarray(sources, np.float64).reshape(-1, 4)
+    pieces = pieces[np.argsort(-(pieces[:, 2] * pieces[:, 3]), kind="stable")]
+    x, y, w, h = pieces.T
+    below = y + h - cy  # the piece's lowest row, under the horizon
+    with np.errstate(divide="ignore"):
         forward = fy * (mount_height_m - PLATE_M) / below
-        if forward > max_distance_m:
-            continue
-        height, width = fy * shape.height_m / forward, fx * shape.base_width_m / forward
-        ground = cy + fy * mount_height_m / forward
-        lefts = (x + w / 2 - width / 2, x, x + w - width) if w < 0.8 * width else (x + w / 2 - width / 2,)
-        for left in lefts:
-            box = (left, ground - height, width, height)
-            if any(iou(box, t) > TAKEN_IOU for t in taken) or any(iou(box, o) > SAME_IOU for o, _ in out):
+    on_ground = (below > 2) & (forward <= max_distance_m)
+    x, w, forward = x[on_ground], w[on_ground], forward[on_ground]
+    height, width = fy * shape.height_m / forward, fx * shape.base_width_m / forward
+    top = (cy + fy * mount_height_m / forward) - height
+    narrow = w < 0.8 * width  # centred, then left- and right-aligned
+    lefts = np.stack([x + w / 2 - width / 2, x, x + w - width], axis=1).ravel()
+    tried = np.flatnonzero(np.stack([np.ones_like(narrow), narrow, narrow], axis=1).ravel())
+    of = tried // 3
+    boxes = np.stack([lefts[tried], top[of], width[of], height[of]], axis=1)
+    distances = forward[of]
+    if len(taken):
+        free = ~(ious(boxes, np.asarray(taken, np.float64).reshape(-1, 4)) > TAKEN_IOU).any(axis=1)
+        boxes, distances = boxes[free], distances[free]
+    kept: list[int] = []
+    for start in range(0, len(boxes), _BLOCK):  # each box against those kept before it, a block at a time
+        block = boxes[start : start + _BLOCK]
+        blocked = np.zeros(len(block), bool)
+        if kept:
+            blocked |= (ious(block, boxes[kept]) > SAME_IOU).any(axis=1)
+        like = ious(block, block) > SAME_IOU
+        for j in range(len(block)):
+            if blocked[j]:
                 continue
-            out.append((box, forward))
-            if len(out) >= MAX_CANDIDATES:
-                return out
-    return out
+            np.logical_or(blocked, like[j], out=blocked)
+            kept.append(start + j)
+            if len(kept) >= MAX_CANDIDATES:
+                break
+        if len(kept) >= MAX_CANDIDATES:
+            break
+    return [((b[0], b[1], b[2], b[3]), d) for b, d in zip(boxes[kept].tolist(), distances[kept].tolist(), strict=True)]
+
+
+def ious(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``iou`` of every x, y, w, h box of ``a`` (rows) with every one of ``b`` (columns)."""
+    a_right, a_bottom, b_right, b_bottom = a[:, 0] + a[:, 2], a[:, 1] + a[:, 3], b[:, 0] + b[:, 2], b[:, 1] + b[:, 3]
+    ix = np.minimum(a_right[:, None], b_right[None, :]) - np.maximum(a[:, 0, None], b[None, :, 0])
+    iy = np.minimum(a_bottom[:, None], b_bottom[None, :]) - np.maximum(a[:, 1, None], b[None, :, 1])
+    inter = np.maximum(ix, 0.0) * np.maximum(iy, 0.0)
+    union = (a[:, 2] * a[:, 3])[:, None] + (b[:, 2] * b[:, 3])[None, :] - inter
+    return np.asarray(np.divide(inter, union, out=np.zeros_like(inter), where=union > 0), np.float64)
+
+
+def feet(similarity: NDArray[np.float32], box: Box, t_g: float, shape: Shape) -> list[Box]:
+    """A piece (``box`` in ``similarity``'s pixels) much wider than a cone of its height (``WIDE``) stands on
+    the runs of cone-coloured columns of its lowest rows (a gap of one column does not split a run): the three
+    widest, each as a part as tall as the piece. A cone merged with the orange car or wall behind it is such a
+    piece; its lowest rows are the cone's base, and the cone stands there, not at the piece's centre."""
+    x, y, w, h = (round(v) for v in box)
+    if w <= WIDE * h * shape.base_width_m / shape.height_m or w < 3 or h < 2:
+        return []
+    rows = max(2, round(FOOT_ROWS * h))
+    columns = np.flatnonzero((similarity[y + h - rows : y + h, x : x + w] > t_g).any(axis=0))
+    if columns.size == 0:
+        return []
+    breaks = np.flatnonzero(np.diff(columns) > 2)
+    runs = zip(np.r_[columns[0], columns[breaks + 1]], np.r_[columns[breaks], columns[-1]], strict=True)
+    widest = sorted(((int(a), int(b)) for a, b in runs), key=lambda run: run[0] - run[1])[:3]
+    return [(float(x + a), float(y), float(b - a + 1), float(h)) for a, b in widest if b - a + 1 < 0.8 * w]
 
 
 def features(gray: NDArray[np.uint8], similarity: NDArray[np.float32], lightness: NDArray[np.uint8], box: Box
              ) -> NDArray[np.float32] | None:  # fmt: skip
     """The features of ``box`` in an image's grey levels, Algorithm 1's similarity and CIELAB lightness (all of
     one size; outside them the edge rows repeat, the similarity is 0); None for a box under 2 pixels."""
+    rows, judged = features_of(gray, similarity, lightness, [box])
+    return rows[0] if judged else None
+
+
+def features_of(
+    gray: NDArray[np.uint8], similarity: NDArray[np.float32], lightness: NDArray[np.uint8], boxes: Sequence[Box]
+) -> tuple[NDArray[np.float32], list[int]]:
+    """``features`` of every box at once: one row each of those it can judge, and which boxes they are."""
+    windows: list[NDArray[np.uint8]] = []
+    colours: list[NDArray[np.float32]] = []
+    lights: list[NDArray[np.float32]] = []
+    judged: list[int] = []
+    for k, box in enumerate(boxes):
+        crops = _crops(gray, similarity, lightness, box)
+        if crops is None:
+            continue
+        grey_in, similarity_in, lightness_in = crops
+        windows.append(np.asarray(cv2.resize(grey_in, WINDOW, interpolation=cv2.INTER_AREA), np.uint8))
+        colours.append(np.asarray(cv2.resize(similarity_in, GRID, interpolation=cv2.INTER_AREA), np.float32).ravel())
+        light = cv2.resize(lightness_in.astype(np.float32), GRID, interpolation=cv2.INTER_AREA)
+        lights.append(np.asarray(light, np.float32).ravel())
+        judged.append(k)
+    if not judged:
+        return np.zeros((0, FEATURES), np.float32), []
+    light = np.stack(lights)
+    light = (light - light.mean(axis=1, keepdims=True)) / (light.std(axis=1, keepdims=True) + 8.0)
+    constant = np.ones((len(judged), 1))
+    rows = np.concatenate([_gradients(np.stack(windows)), np.stack(colours), light, constant], axis=1)
+    return rows.astype(np.float32), judged
+
+
+def _crops(gray: NDArray[np.uint8], similarity: NDArray[np.float32], lightness: NDArray[np.uint8], box: Box
+           ) -> tuple[NDArray[np.uint8], NDArray[np.float32], NDArray[np.uint8]] | None:  # fmt: skip
+    """The three images' crops of ``box`` with its margin, padded where it leaves them; None if under 2 pixels
+    or wholly outside."""
     x, y, w, h = box
     mx, my = MARGIN[0] * w, MARGIN[1] * h
     x0, y0 = round(x - mx), round(y - my)
@@ -188,39 +278,36 @@ def features(gray: NDArray[np.uint8], similarity: NDArray[np.float32], lightness
     cx0, cy0, cx1, cy1 = max(0, x0), max(0, y0), min(cols, x1), min(rows, y1)
     if cx1 <= cx0 or cy1 <= cy0:
         return None
-    grey_in, similarity_in, lightness_in = (
-        gray[cy0:cy1, cx0:cx1],
-        similarity[cy0:cy1, cx0:cx1],
-        lightness[cy0:cy1, cx0:cx1],
+    crops = gray[cy0:cy1, cx0:cx1], similarity[cy0:cy1, cx0:cx1], lightness[cy0:cy1, cx0:cx1]
+    if (cx0, cy0, cx1, cy1) == (x0, y0, x1, y1):
+        return crops
+    top, bottom, left, right = cy0 - y0, y1 - cy1, cx0 - x0, x1 - cx1  # off the image: only the crop is padded
+    return (
+        np.asarray(cv2.copyMakeBorder(crops[0], top, bottom, left, right, cv2.BORDER_REPLICATE), np.uint8),
+        np.asarray(cv2.copyMakeBorder(crops[1], top, bottom, left, right, cv2.BORDER_CONSTANT, value=0), np.float32),
+        np.asarray(cv2.copyMakeBorder(crops[2], top, bottom, left, right, cv2.BORDER_REPLICATE), np.uint8),
     )
-    if (cx0, cy0, cx1, cy1) != (x0, y0, x1, y1):  # off the image: only the crop is padded
-        top, bottom, left, right = cy0 - y0, y1 - cy1, cx0 - x0, x1 - cx1
-        grey_in = np.asarray(cv2.copyMakeBorder(grey_in, top, bottom, left, right, cv2.BORDER_REPLICATE), np.uint8)
-        similarity_in = np.asarray(
-            cv2.copyMakeBorder(similarity_in, top, bottom, left, right, cv2.BORDER_CONSTANT, value=0), np.float32
-        )
-        lightness_in = np.asarray(
-            cv2.copyMakeBorder(lightness_in, top, bottom, left, right, cv2.BORDER_REPLICATE), np.uint8
-        )
-    window = np.asarray(cv2.resize(grey_in, WINDOW, interpolation=cv2.INTER_AREA), np.uint8)
-    colour = cv2.resize(similarity_in, GRID, interpolation=cv2.INTER_AREA).ravel()
-    light = cv2.resize(lightness_in.astype(np.float32), GRID, interpolation=cv2.INTER_AREA).ravel()
-    light = (light - light.mean()) / (light.std() + 8.0)
-    return np.concatenate([_gradients(window), colour, light, [1.0]]).astype(np.float32)
 
 
-def _gradients(window: NDArray[np.uint8]) -> NDArray[np.float64]:
-    """Per 8 x 8 cell, the histogram of gradient orientations (unsigned, 9 bins) weighted by magnitude, each
-    cell's normalised (L2, damped so that a flat cell stays near 0)."""
-    grey = window.astype(np.float32)
-    gx = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=1)
-    gy = cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=1)
-    magnitude, angle = cv2.cartToPolar(gx, gy, angleInDegrees=True)
-    bins = ((angle % 180.0) * (BINS / 180.0)).astype(np.int64) % BINS
-    counts = np.bincount((_CELL_OF * BINS + bins).ravel(), weights=magnitude.ravel(), minlength=_CELLS * BINS)
-    hist = np.asarray(counts, np.float64).reshape(_CELLS, BINS)
-    hist /= np.sqrt((hist**2).sum(axis=1, keepdims=True)) + 1e-3 * float(magnitude.mean()) + 1.0
-    return hist.ravel()
+def _gradients(windows: NDArray[np.uint8]) -> NDArray[np.float64]:
+    """Per window (n x height x width) and 8 x 8 cell, the histogram of gradient orientations (unsigned, 9 bins)
+    weighted by magnitude, each cell's normalised (L2, damped so that a flat cell stays near 0). The gradients
+    are OpenCV's Sobel of size 1 (central differences, 0 on the edge rows: the border reflected)."""
+    grey = windows.astype(np.float32)
+    n, rows, cols = grey.shape
+    gx = np.zeros_like(grey)
+    gy = np.zeros_like(grey)
+    gx[:, :, 1:-1] = grey[:, :, 2:] - grey[:, :, :-2]
+    gy[:, 1:-1, :] = grey[:, 2:, :] - grey[:, :-2, :]
+    magnitude, angle = cv2.cartToPolar(gx.reshape(n * rows, cols), gy.reshape(n * rows, cols), angleInDegrees=True)
+    magnitude = magnitude.reshape(n, rows * cols)
+    bins = (((angle % 180.0) * (BINS / 180.0)).astype(np.int64) % BINS).reshape(n, rows * cols)
+    index = (np.arange(n)[:, None] * _CELLS + _CELL_OF.ravel()[None, :]) * BINS + bins
+    counts = np.bincount(index.ravel(), weights=magnitude.ravel(), minlength=n * _CELLS * BINS)
+    hist = np.asarray(counts, np.float64).reshape(n, _CELLS, BINS)
+    damping = 1e-3 * magnitude.mean(axis=1, dtype=np.float64)[:, None, None] + 1.0
+    hist /= np.sqrt((hist**2).sum(axis=2, keepdims=True)) + damping
+    return hist.reshape(n, _CELLS * BINS)
 
 
 def fit(

@@ -120,3 +120,47 @@ def test_a_verifier_refuses_numbers_that_do_not_fit() -> None:
         verify.Verifier(np.zeros(3), 0.0, 1.0, np.zeros((2, verify.FEATURES)), np.zeros(2))
     model = verify.Verifier(np.ones(verify.FEATURES), -1.0, 0.0)
     assert model.score(np.ones(verify.FEATURES, np.float32)) == verify.FEATURES - 1.0
+
+
+def test_a_wide_piece_stands_on_the_runs_of_cone_coloured_columns_of_its_lowest_rows() -> None:
+    shape = Shape()
+    similarity = np.zeros((200, 300), np.float32)
+    similarity[100:150, 50:250] = 1.0  # a car's orange side
+    similarity[110:180, 120:150] = 0.9  # a cone before it, reaching lower
+    similarity[176:180, 200:210] = 0.8  # and a bit of something else on the same lowest rows
+    similarity[178:180, 60:61] = 0.9  # a pixel wide: a run too
+    piece = (50.0, 100.0, 200.0, 80.0)
+    assert verify.feet(similarity, piece, 0.5, shape) == [(120.0, 100.0, 30.0, 80.0), (200.0, 100.0, 10.0, 80.0),
+                                                          (60.0, 100.0, 1.0, 80.0)]  # fmt: skip
+    similarity[176:180, 140:143] = 0.0  # a gap of three columns splits a run, of one does not
+    similarity[176:180, 125] = 0.0
+    assert verify.feet(similarity, piece, 0.5, shape) == [(120.0, 100.0, 20.0, 80.0), (200.0, 100.0, 10.0, 80.0),
+                                                          (143.0, 100.0, 7.0, 80.0)], "the three widest"  # fmt: skip
+    assert verify.feet(similarity, (120.0, 110.0, 30.0, 70.0), 0.5, shape) == [], "a cone's own width: no feet"
+    assert verify.feet(similarity, (0.0, 0.0, 300.0, 50.0), 0.5, shape) == [], "nothing cone-coloured under it"
+    similarity[150:180, 50:250] = 1.0
+    assert verify.feet(similarity, piece, 0.5, shape) == [], "standing on its whole width: no part of it"
+
+
+def test_the_gradients_of_many_windows_at_once_are_opencvs_sobel_of_each() -> None:
+    windows = np.random.default_rng(4).integers(0, 256, (5, verify.WINDOW[1], verify.WINDOW[0])).astype(np.uint8)
+    together = verify._gradients(windows)
+    for window, row in zip(windows, together, strict=True):
+        grey = window.astype(np.float32)
+        gx, gy = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=1), cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=1)
+        magnitude, angle = cv2.cartToPolar(gx, gy, angleInDegrees=True)
+        cells = (np.arange(verify.WINDOW[1])[:, None] // verify.CELL) * (verify.WINDOW[0] // verify.CELL) + (
+            np.arange(verify.WINDOW[0])[None, :] // verify.CELL
+        )
+        bins = ((angle % 180.0) * (verify.BINS / 180.0)).astype(np.int64) % verify.BINS
+        hist = np.zeros((cells.max() + 1, verify.BINS))
+        np.add.at(hist, (cells.ravel(), bins.ravel()), magnitude.ravel())
+        hist /= np.sqrt((hist**2).sum(axis=1, keepdims=True)) + 1e-3 * float(magnitude.mean()) + 1.0
+        assert np.allclose(row, hist.ravel(), rtol=1e-6, atol=1e-9)
+    boxes = [(40.0, 30.0, 20.0, 40.0), (1000.0, 0.0, 10.0, 10.0), (5.0, 5.0, 12.0, 30.0)]
+    grey = windows[0].repeat(4, axis=0).repeat(4, axis=1)
+    similarity, lightness = (grey / 255.0).astype(np.float32), grey
+    rows, judged = verify.features_of(grey, similarity, lightness, boxes)
+    assert judged == [0, 2] and rows.shape == (2, verify.FEATURES)
+    for row, k in zip(rows, judged, strict=True):
+        assert np.array_equal(row, verify.features(grey, similarity, lightness, boxes[k]))

@@ -367,6 +367,31 @@ def test_a_cone_found_only_in_a_piece_is_found_whole_by_the_second_look() -> Non
     assert [d.measure for d in whole] == ["height"], "a whole cone is the pipeline's own"
 
 
+@pytest.mark.parametrize("distance_m", [4.0, 6.0])
+def test_a_cone_before_an_orange_car_is_found_where_the_merged_region_has_its_foot(
+    distance_m: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The cone's orange runs into the side of an orange car behind it: steps 4-7 grow one region of both, no
+    shape rule accepts it, and its centre is the car's; its lowest rows are the cone's base, and the second look
+    finds the cone standing there (``verify.feet``), which it does not without."""
+    image, label, camera = _open_field_cone(distance_m)
+    x, y, w, h = label.box
+    orange = np.median(image[y + h - 6 : y + h - 3, x + w // 2 - 2 : x + w // 2 + 2].reshape(-1, 3), axis=0)
+    rows, cols = np.mgrid[0 : image.shape[0], 0 : image.shape[1]]
+    cone = np.abs(cols - (x + w / 2)) <= (rows - y + 1) * (w / 2) / h + 1  # the cone's triangle stays in front
+    car = np.zeros(image.shape[:2], bool)
+    car[y - h // 2 : y + int(0.6 * h), x + w // 2 : x + 5 * w] = True
+    spoiled = image.copy()
+    spoiled[car & ~cone] = orange
+    alone = Detector(TABLE.model_copy(update={"second_look": False})).detect(spoiled, camera)
+    assert not any(iou(d.box, label.box) >= 0.35 for d in alone), "steps 4-7 alone refuse the merged region"
+    found = [d for d in Detector(TABLE).detect(spoiled, camera) if iou(d.box, label.box) >= 0.5]
+    assert len(found) == 1 and found[0].measure == "ground", found
+    assert found[0].distance_m == pytest.approx(math.hypot(label.forward_m, label.left_m), rel=0.1)
+    monkeypatch.setattr(verify, "WIDE", math.inf)  # no feet looked for
+    assert not any(iou(d.box, label.box) >= 0.35 for d in Detector(TABLE).detect(spoiled, camera))
+
+
 def test_a_far_cone_whose_body_alone_steps_4_7_accept_is_grown_whole_by_the_second_look() -> None:
     """At 13 m steps 4-7 join the cone's body below its lower band but not its top, and Eq. 26 measures that
     body's box; the second look scores the whole cone its base stands for as a cone and reports that instead."""
