@@ -701,13 +701,9 @@ class Detector:
     def features_of(self, search: Search, boxes: Sequence[verify.Box]) -> tuple[NDArray[np.float32], list[int]]:
         """Step 9's features of full-frame boxes (``verify.features_of``)."""
         frame = search.frame
-        if search.grey is None:
-            search.grey = np.asarray(cv2.cvtColor(frame.image, cv2.COLOR_BGR2GRAY), np.uint8)
-            search.lightness = np.ascontiguousarray(frame.lab[:, :, 0])
-        assert search.lightness is not None
         s = frame.scale
         local = [((x - frame.ox) * s, (y - frame.oy) * s, w * s, h * s) for x, y, w, h in boxes]
-        return verify.features_of(search.grey, search.similarity, search.lightness, local)
+        return verify.features_of(frame.image, frame.lab, search.similarity, local)
 
     def second_look(self, search: Search, verifier: verify.Verifier) -> list[Detection]:
         """Step 9: the cones steps 1-8 found, a short one grown to the whole cone its base stands for where
@@ -778,8 +774,6 @@ class Search:
     found: list[Detection]
     refused: list[verify.Box]
     """The boxes of the segments (and seed groups) no cone was accepted from, in the searched image's pixels."""
-    grey: NDArray[np.uint8] | None = None
-    lightness: NDArray[np.uint8] | None = None
 
 
 Corners = tuple[int, int, int, int]

@@ -220,39 +220,43 @@ def feet(similarity: NDArray[np.float32], box: Box, t_g: float, shape: Shape) ->
     if w <= WIDE * h * shape.base_width_m / shape.height_m or w < 3 or h < 2:
         return []
     rows = max(2, round(FOOT_ROWS * h))
-    columns = np.flatnonzero((similarity[y + h - rows : y + h, x : x + w] > t_g).any(axis=0))
-    if columns.size == 0:
+    lit = similarity[y + h - rows : y + h, x : x + w].max(axis=0) > t_g
+    if not lit.any():
         return []
-    breaks = np.flatnonzero(np.diff(columns) > 2)
-    runs = zip(np.r_[columns[0], columns[breaks + 1]], np.r_[columns[breaks], columns[-1]], strict=True)
-    widest = sorted(((int(a), int(b)) for a, b in runs), key=lambda run: run[0] - run[1])[:3]
+    columns = np.flatnonzero(lit)
+    gaps = np.flatnonzero(np.diff(columns) > 2).tolist()
+    at = columns.tolist()
+    runs = zip([at[0], *(at[g + 1] for g in gaps)], [*(at[g] for g in gaps), at[-1]], strict=True)
+    widest = sorted(runs, key=lambda run: run[0] - run[1])[:3]
     return [(float(x + a), float(y), float(b - a + 1), float(h)) for a, b in widest if b - a + 1 < 0.8 * w]
 
 
-def features(gray: NDArray[np.uint8], similarity: NDArray[np.float32], lightness: NDArray[np.uint8], box: Box
+def features(bgr: NDArray[np.uint8], lab: NDArray[np.uint8], similarity: NDArray[np.float32], box: Box
              ) -> NDArray[np.float32] | None:  # fmt: skip
-    """The features of ``box`` in an image's grey levels, Algorithm 1's similarity and CIELAB lightness (all of
-    one size; outside them the edge rows repeat, the similarity is 0); None for a box under 2 pixels."""
-    rows, judged = features_of(gray, similarity, lightness, [box])
+    """The features of ``box`` in an image (BGR), its CIELAB and Algorithm 1's similarity (all of one size;
+    outside them the edge rows repeat, the similarity is 0); None for a box under 2 pixels or off the image."""
+    rows, judged = features_of(bgr, lab, similarity, [box])
     return rows[0] if judged else None
 
 
 def features_of(
-    gray: NDArray[np.uint8], similarity: NDArray[np.float32], lightness: NDArray[np.uint8], boxes: Sequence[Box]
+    bgr: NDArray[np.uint8], lab: NDArray[np.uint8], similarity: NDArray[np.float32], boxes: Sequence[Box]
 ) -> tuple[NDArray[np.float32], list[int]]:
-    """``features`` of every box at once: one row each of those it can judge, and which boxes they are."""
+    """``features`` of every box at once: one row each of those it can judge, and which boxes they are. Only
+    the boxes' crops are turned grey and split (most frames have a candidate or two)."""
     windows: list[NDArray[np.uint8]] = []
     colours: list[NDArray[np.float32]] = []
     lights: list[NDArray[np.float32]] = []
     judged: list[int] = []
     for k, box in enumerate(boxes):
-        crops = _crops(gray, similarity, lightness, box)
+        crops = _crops(bgr, lab, similarity, box)
         if crops is None:
             continue
-        grey_in, similarity_in, lightness_in = crops
+        bgr_in, lab_in, similarity_in = crops
+        grey_in = cv2.cvtColor(bgr_in, cv2.COLOR_BGR2GRAY)
         windows.append(np.asarray(cv2.resize(grey_in, WINDOW, interpolation=cv2.INTER_AREA), np.uint8))
         colours.append(np.asarray(cv2.resize(similarity_in, GRID, interpolation=cv2.INTER_AREA), np.float32).ravel())
-        light = cv2.resize(lightness_in.astype(np.float32), GRID, interpolation=cv2.INTER_AREA)
+        light = cv2.resize(lab_in[:, :, 0].astype(np.float32), GRID, interpolation=cv2.INTER_AREA)
         lights.append(np.asarray(light, np.float32).ravel())
         judged.append(k)
     if not judged:
@@ -264,28 +268,28 @@ def features_of(
     return rows.astype(np.float32), judged
 
 
-def _crops(gray: NDArray[np.uint8], similarity: NDArray[np.float32], lightness: NDArray[np.uint8], box: Box
-           ) -> tuple[NDArray[np.uint8], NDArray[np.float32], NDArray[np.uint8]] | None:  # fmt: skip
-    """The three images' crops of ``box`` with its margin, padded where it leaves them; None if under 2 pixels
-    or wholly outside."""
+def _crops(bgr: NDArray[np.uint8], lab: NDArray[np.uint8], similarity: NDArray[np.float32], box: Box
+           ) -> tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.float32]] | None:  # fmt: skip
+    """The three images' crops of ``box`` with its margin, padded where it leaves them (the edge repeated, no
+    similarity); None if under 2 pixels or wholly outside."""
     x, y, w, h = box
     mx, my = MARGIN[0] * w, MARGIN[1] * h
     x0, y0 = round(x - mx), round(y - my)
     x1, y1 = round(x + w + mx), round(y + h + my)
     if x1 - x0 < 2 or y1 - y0 < 2:
         return None
-    rows, cols = gray.shape
+    rows, cols = similarity.shape
     cx0, cy0, cx1, cy1 = max(0, x0), max(0, y0), min(cols, x1), min(rows, y1)
     if cx1 <= cx0 or cy1 <= cy0:
         return None
-    crops = gray[cy0:cy1, cx0:cx1], similarity[cy0:cy1, cx0:cx1], lightness[cy0:cy1, cx0:cx1]
+    crops = bgr[cy0:cy1, cx0:cx1], lab[cy0:cy1, cx0:cx1], similarity[cy0:cy1, cx0:cx1]
     if (cx0, cy0, cx1, cy1) == (x0, y0, x1, y1):
         return crops
     top, bottom, left, right = cy0 - y0, y1 - cy1, cx0 - x0, x1 - cx1  # off the image: only the crop is padded
     return (
         np.asarray(cv2.copyMakeBorder(crops[0], top, bottom, left, right, cv2.BORDER_REPLICATE), np.uint8),
-        np.asarray(cv2.copyMakeBorder(crops[1], top, bottom, left, right, cv2.BORDER_CONSTANT, value=0), np.float32),
-        np.asarray(cv2.copyMakeBorder(crops[2], top, bottom, left, right, cv2.BORDER_REPLICATE), np.uint8),
+        np.asarray(cv2.copyMakeBorder(crops[1], top, bottom, left, right, cv2.BORDER_REPLICATE), np.uint8),
+        np.asarray(cv2.copyMakeBorder(crops[2], top, bottom, left, right, cv2.BORDER_CONSTANT, value=0), np.float32),
     )
 
 

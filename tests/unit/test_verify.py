@@ -40,6 +40,11 @@ def test_a_piece_on_the_ground_gives_the_whole_cone_it_would_belong_to() -> None
     assert verify.candidates([above, far], shape=shape, max_distance_m=15.0, **CAMERA) == []
 
 
+def _images(grey: np.ndarray, lightness: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A BGR image of these grey levels and a CIELAB one of this lightness (no chroma)."""
+    return np.dstack([grey] * 3), np.dstack([lightness, np.full_like(lightness, 128), np.full_like(lightness, 128)])
+
+
 def test_features_are_finite_of_the_declared_length_and_see_the_colour_where_it_is() -> None:
     rows, cols = 200, 300
     grey = np.full((rows, cols), 90, np.uint8)
@@ -47,26 +52,36 @@ def test_features_are_finite_of_the_declared_length_and_see_the_colour_where_it_
     lightness = np.full((rows, cols), 120, np.uint8)
     similarity[100:160, 140:170] = 1.0
     grey[100:160, 140:170] = 140
-    inside = verify.features(grey, similarity, lightness, (140.0, 100.0, 30.0, 60.0))
-    outside = verify.features(grey, similarity, lightness, (20.0, 100.0, 30.0, 60.0))
-    edge = verify.features(grey, similarity, lightness, (-10.0, -20.0, 30.0, 60.0))  # off the image: padded
+    bgr, lab = _images(grey, lightness)
+    inside = verify.features(bgr, lab, similarity, (140.0, 100.0, 30.0, 60.0))
+    outside = verify.features(bgr, lab, similarity, (20.0, 100.0, 30.0, 60.0))
+    edge = verify.features(bgr, lab, similarity, (-10.0, -20.0, 30.0, 60.0))  # off the image: padded
     assert inside is not None and outside is not None and edge is not None
     for features in (inside, outside, edge):
         assert features.shape == (verify.FEATURES,) and np.isfinite(features).all() and features[-1] == 1.0
     colour = slice(verify.FEATURES - 1 - 2 * 60, verify.FEATURES - 1 - 60)
     assert inside[colour].mean() > 0.5 > outside[colour].mean() == 0.0
-    assert verify.features(grey, similarity, lightness, (10.0, 10.0, 0.5, 1.0)) is None, "too small to judge"
-    assert verify.features(grey, similarity, lightness, (400.0, 10.0, 30.0, 60.0)) is None, "wholly off the image"
+    assert verify.features(bgr, lab, similarity, (10.0, 10.0, 0.5, 1.0)) is None, "too small to judge"
+    assert verify.features(bgr, lab, similarity, (400.0, 10.0, 30.0, 60.0)) is None, "wholly off the image"
+    # the grey levels are the BGR image's, the lightness its CIELAB's: computed on the crop, as on the whole
+    colourful = np.random.default_rng(6).integers(0, 256, (rows, cols, 3)).astype(np.uint8)
+    lab_of = np.asarray(cv2.cvtColor(colourful, cv2.COLOR_BGR2LAB), np.uint8)
+    whole = _images(cv2.cvtColor(colourful, cv2.COLOR_BGR2GRAY), lab_of[:, :, 0])
+    assert np.array_equal(
+        verify.features(colourful, lab_of, similarity, (40.0, 50.0, 30.0, 60.0)),
+        verify.features(*whole, similarity, (40.0, 50.0, 30.0, 60.0)),
+    )
     # off the image's edge, as if the image went on: its edge rows repeated, no similarity
     grey[:, :5] = np.arange(rows, dtype=np.uint8)[:, None]
     similarity[40:100, 0:20] = 0.7
     lightness[:30, :] = 200
+    bgr, lab = _images(grey, lightness)
     bigger = (
-        cv2.copyMakeBorder(grey, 40, 40, 40, 40, cv2.BORDER_REPLICATE),
+        cv2.copyMakeBorder(bgr, 40, 40, 40, 40, cv2.BORDER_REPLICATE),
+        cv2.copyMakeBorder(lab, 40, 40, 40, 40, cv2.BORDER_REPLICATE),
         cv2.copyMakeBorder(similarity, 40, 40, 40, 40, cv2.BORDER_CONSTANT, value=0),
-        cv2.copyMakeBorder(lightness, 40, 40, 40, 40, cv2.BORDER_REPLICATE),
     )
-    cut = verify.features(grey, similarity, lightness, (-10.0, -20.0, 30.0, 60.0))
+    cut = verify.features(bgr, lab, similarity, (-10.0, -20.0, 30.0, 60.0))
     assert np.array_equal(cut, verify.features(*bigger, (30.0, 20.0, 30.0, 60.0)))
 
 
@@ -159,8 +174,9 @@ def test_the_gradients_of_many_windows_at_once_are_opencvs_sobel_of_each() -> No
         assert np.allclose(row, hist.ravel(), rtol=1e-6, atol=1e-9)
     boxes = [(40.0, 30.0, 20.0, 40.0), (1000.0, 0.0, 10.0, 10.0), (5.0, 5.0, 12.0, 30.0)]
     grey = windows[0].repeat(4, axis=0).repeat(4, axis=1)
-    similarity, lightness = (grey / 255.0).astype(np.float32), grey
-    rows, judged = verify.features_of(grey, similarity, lightness, boxes)
+    bgr, lab = _images(grey, grey)
+    similarity = (grey / 255.0).astype(np.float32)
+    rows, judged = verify.features_of(bgr, lab, similarity, boxes)
     assert judged == [0, 2] and rows.shape == (2, verify.FEATURES)
     for row, k in zip(rows, judged, strict=True):
-        assert np.array_equal(row, verify.features(grey, similarity, lightness, boxes[k]))
+        assert np.array_equal(row, verify.features(bgr, lab, similarity, boxes[k]))
