@@ -462,9 +462,11 @@ class Detector:
         # other half) onto its principal axis skews it more than a lean of a few degrees does
         u, v = xs - cx, ys - cy
         rows = np.round(v).astype(np.int64)
-        order = np.argsort(rows)
-        rows, u = rows[order], u[order]
-        unique, starts = np.unique(rows, return_index=True)
+        if (rows[1:] < rows[:-1]).any():  # a grown region's pixels come row by row; a joined one's do not
+            order = np.argsort(rows, kind="stable")
+            rows, u = rows[order], u[order]
+        starts = np.flatnonzero(np.concatenate(([True], rows[1:] != rows[:-1])))
+        unique = rows[starts]
         if len(unique) < 4:
             return Verdict(False, False, 0.0, 0.0, 0.0)
         left = np.minimum.reduceat(u, starts)
