@@ -13,7 +13,9 @@ condition and detector, by ``magellan vision eval``'s matching rule: recall
 of cones at least half visible within 15 m, false cones per frame, distance
 error (median, p90), milliseconds per full frame (median); and for the
 paper's detector the region of interest the tracker would search. Then the
-same on the simulator's own camera (``looks="plain"``). Targets: recall >= 95 %,
+same on the simulator's own camera (``looks="plain"``); then the full-frame time of the paper's detector, the
+same without the second look and round one's, taking turns on every frame (their ratios hold on a machine
+whose pace drifts within a run). Targets: recall >= 95 %,
 <= 0.05 false cones per frame, distance error <= 8 % at the median, full
 frame <= 4 ms median.
 
@@ -29,6 +31,7 @@ import math
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -114,6 +117,21 @@ def roi_ms(detector: Detector, labelled: object) -> float:
     return statistics.median(times) if times else math.nan
 
 
+def interleaved_ms(labelled: object, detectors: list[tuple[str, Callable[..., object]]]) -> dict[str, float]:
+    """Median full-frame time of each detector with the detectors taking turns on every frame, the first to go
+    rotating: on a shared machine whose pace drifts within a run, their ratios hold where the per-detector
+    passes above each meet a different pace."""
+    times: dict[str, list[float]] = {name: [] for name, _ in detectors}
+    for k, image in enumerate(labelled.images):  # type: ignore[attr-defined]
+        frame = image.image()
+        for j in range(len(detectors)):
+            name, detect = detectors[(k + j) % len(detectors)]
+            start = time.perf_counter()
+            detect(frame, image.camera)
+            times[name].append(1000 * (time.perf_counter() - start))
+    return {name: statistics.median(values) for name, values in times.items()}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=420)
@@ -123,7 +141,8 @@ def main() -> int:
     first_look = Detector(VisionTable(second_look=False))
     old = round_one_detector.Detector(round_one_table())
     detectors = [("paper", paper), ("no-second", first_look), ("round-one", old.detect), ("hsv", detect_hsv)]
-    summary = {}
+    summary: dict[str, float] = {}
+    turns: dict[str, float] = {}
     for looks in ("random", "plain"):
         print(f"  rendering {args.frames} labelled frames ({looks}, seed {args.seed}) ...", file=sys.stderr, flush=True)
         labelled = generate(args.frames, seed=args.seed, looks=looks)
@@ -141,6 +160,12 @@ def main() -> int:
                     "full_ms": report.by_condition["all"].median_ms,
                     "roi_ms": roi_ms(paper, labelled),
                 }
+                turns = interleaved_ms(
+                    labelled, [("paper", paper.detect), ("no-second", first_look.detect), ("round-one", old.detect)]
+                )
+    print("\nfull frame, the detectors taking turns on each frame (median ms, and as a multiple of round one's):")
+    for name, ms in turns.items():
+        print(f"{name:10s} {ms:6.2f} ms  {ms / turns['round-one']:5.2f}x")
     print("\ntargets on the harder set's held-out split (paper):")
     print(f"{'figure':18s} {'measured':>9s} {'target':>8s}  met")
     for key, target in TARGETS.items():
