@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from services.vision import verify
+from services.vision import calibrate, verify
 from services.vision.settings import Shape
 
 CAMERA = {"fx": 520.0, "fy": 520.0, "cy": 240.0, "mount_height_m": 0.45}
@@ -180,3 +180,23 @@ def test_the_gradients_of_many_windows_at_once_are_opencvs_sobel_of_each() -> No
     assert judged == [0, 2] and rows.shape == (2, verify.FEATURES)
     for row, k in zip(rows, judged, strict=True):
         assert np.array_equal(row, verify.features(bgr, lab, similarity, boxes[k]))
+
+
+@pytest.mark.parametrize("hidden", [0, 4])
+def test_calibrate_fits_the_model_asked_for_and_its_threshold_on_images_left_out(hidden: int) -> None:
+    rng = np.random.default_rng(8)
+    n = 1200
+    y = (np.arange(n) % 3 == 0).astype(np.int64)
+    x = rng.normal(0.0, 1.0, (n, verify.FEATURES)).astype(np.float32)
+    x[:, :4] += 3.0 * y[:, None]  # four features tell them apart
+    x[:, -1] = 1.0
+    origin = np.arange(n) // 12  # 100 images, 12 candidates each
+    model = calibrate.fit_verifier(x, y, origin, hidden=hidden)
+    assert len(model.hidden) == hidden and model.inputs == verify.FEATURES
+    scores = verify.Verifier.of(model).scores(x)
+    # the threshold lets about FALSE_BUDGET false cones a frame through on images left out: on those fitted
+    # on, no more than that
+    assert (scores[y == 0] > model.threshold).sum() <= verify.FALSE_BUDGET * 100 + 1
+    assert (scores[y == 1] > model.threshold).mean() > 0.5
+    with pytest.raises(ValueError, match="at least 5 images"):
+        calibrate.fit_verifier(x[:12], y[:12], origin[:12], hidden=hidden)
