@@ -577,55 +577,67 @@ class Detector:
     def judge(self, segment: Region, frame: SearchedImage) -> Detection | None:
         """Steps 7 and 8 on a segment: the cone it is, or None."""
         rows, cols = frame.lab.shape[:2]
-        scale, camera = frame.scale, frame.camera
+        scale, camera, shape = frame.scale, frame.camera, self.table.shape
         bx, by, bw, bh = segment.box()
         side = (frame.left_edge and bx <= 1) or (frame.right_edge and bx + bw >= cols - 1)
         cut = "side" if side else "bottom" if frame.bottom_edge and by + bh >= rows - 1 else ""
         if not cut and not BOX_RATIOS[0] * bw <= bh <= BOX_RATIOS[1] * bw:
             return None  # no cone, whole or body, leaning 15 degrees or not, has a box this flat or this tall
-        verdict = self.shape(segment, cut=cut)
-        if not verdict.accepted:
-            return None
-        whole = verdict.whole
         box = (
             frame.ox + int(bx / scale),
             frame.oy + int(by / scale),
             max(1, round(bw / scale)),
             max(1, round(bh / scale)),
         )
-        if verdict.missing:  # the whole cone: its other half beside the axis
-            box = (box[0] - (box[2] if verdict.missing == "left" else 0), box[1], 2 * box[2], box[3])
-        measure = "height" if whole else "width"
+        if not cut and not (self._grounded(box, camera, True) or self._grounded(box, camera, False)):
+            return None  # neither a whole cone nor a body of this size stands where its base is: step 7 unasked
+        verdict = self.shape(segment, cut=cut)
+        if not verdict.accepted:
+            return None
+        whole = verdict.whole
         if cut == "bottom" and whole:  # its base is out of the frame: the width of its tip tells the scale
             measure = "tip"
-            top_width = max(1.0, verdict.top_width_px / scale)
-            prior = forward = camera.fx * self.table.shape.top_width_m / top_width
-        elif whole:
-            prior, forward = self.distance(box[3], camera, whole)
-        else:  # the body's height depends on the band layout, its base width does not
-            prior, forward = self.distance(box[2], camera, whole)
-            full = round(box[2] * self.table.shape.height_m / self.table.shape.base_width_m)
-            box = (box[0], box[1] + box[3] - full, box[2], full)  # the whole cone it is the body of
-        if not 0.0 < forward <= self.table.tracking.max_distance_m:
-            return None
-        if camera.mount_height_m is not None:
-            # (ours) a cone stands on the ground: its base is where the ground is at the distance its size says
-            # (its tip, when its base is out of the frame)
-            slack = camera.fy * math.tan(math.radians(self.table.shape.ground_pitch_deg)) + 0.15 * box[3]
-            if measure == "tip":
-                row = box[1]
-                expected_row = camera.cy - camera.fy * (self.table.shape.height_m - camera.mount_height_m) / forward
-            else:
-                row = box[1] + box[3]
-                expected_row = camera.cy + camera.fy * camera.mount_height_m / forward
-            if abs(row - expected_row) > slack:
+            prior = forward = camera.fx * shape.top_width_m / max(1.0, verdict.top_width_px / scale)
+            if not 0.0 < forward <= self.table.tracking.max_distance_m:
                 return None
-        if not whole and (forward < self.table.shape.body_min_distance_m or not self.band_above(frame.lab, segment)):
-            return None  # near, a cone's top is big enough to be found; and a body has a band on it
+            if camera.mount_height_m is not None:  # its tip where the cone's top is at that distance
+                expected_row = camera.cy - camera.fy * (shape.height_m - camera.mount_height_m) / forward
+                slack = camera.fy * math.tan(math.radians(shape.ground_pitch_deg)) + 0.15 * box[3]
+                if abs(box[1] - expected_row) > slack:
+                    return None
+        elif not self._grounded(box, camera, whole):
+            return None
+        else:
+            measure = "height" if whole else "width"  # the body's height depends on the band layout, its width not
+            prior, forward = self.distance(box[3] if whole else box[2], camera, whole)
+        if verdict.missing:  # the whole cone: its other half beside the axis
+            box = (box[0] - (box[2] if verdict.missing == "left" else 0), box[1], 2 * box[2], box[3])
+        if not whole:
+            if not self.band_above(frame.lab, segment):
+                return None  # a body has a band on it
+            full = round(box[2] * shape.height_m / shape.base_width_m)
+            box = (box[0], box[1] + box[3] - full, box[2], full)  # the whole cone it is the body of
         bearing = math.atan((camera.cx - (box[0] + box[2] / 2.0)) / camera.fx)
         return Detection(
             box, len(segment.ys), verdict.angle_deg, verdict.ratio, prior, forward, bearing, whole, measure
         )
+
+    def _grounded(self, box: tuple[int, int, int, int], camera: PinholeCamera, whole: bool) -> bool:
+        """Does a segment of ``box`` (full-frame pixels) pass step 8 as a whole cone (or as a body, its box the
+        body's): its distance within reach (a body's not too near: a near cone's top is big enough to be found)
+        and (ours) its base where the ground is at that distance. ``judge`` asks it for both before step 7 and
+        for step 7's verdict after."""
+        shape = self.table.shape
+        _prior, forward = self.distance(box[3] if whole else box[2], camera, whole)
+        if not 0.0 < forward <= self.table.tracking.max_distance_m:
+            return False
+        if not whole and forward < shape.body_min_distance_m:
+            return False
+        if camera.mount_height_m is None:
+            return True
+        height = box[3] if whole else round(box[2] * shape.height_m / shape.base_width_m)
+        slack = camera.fy * math.tan(math.radians(shape.ground_pitch_deg)) + 0.15 * height
+        return abs(box[1] + box[3] - (camera.cy + camera.fy * camera.mount_height_m / forward)) <= slack
 
     def detect(
         self, bgr: Image, camera: PinholeCamera, roi: tuple[int, int, int, int] | None = None
