@@ -299,12 +299,10 @@ def verifier_samples(
             for _ in range(2):
                 shift_x, shift_y, size = rng.normal(0.0, 1.0, 3) * JITTER
                 boxes.append(((x + shift_x * w, y + shift_y * h, w * math.exp(size), h * math.exp(size)), 1))
-        for box, label in boxes:
-            features = detector.features(search, box)
-            if features is not None:
-                rows.append(features)
-                labels.append(label)
-                origin.append(n)
+        judged_rows, judged = detector.features_of(search, [box for box, _ in boxes])
+        rows += list(judged_rows)
+        labels += [boxes[k][1] for k in judged]
+        origin += [n] * len(judged)
         if progress is not None:
             progress(n + 1)
     if not rows:

@@ -707,11 +707,6 @@ class Detector:
             taken=[d.box for d in search.found] if taken is None else taken,
         )  # fmt: skip
 
-    def features(self, search: Search, box: verify.Box) -> NDArray[np.float32] | None:
-        """Step 9's features of a full-frame box, from the searched part of the frame."""
-        rows, judged = self.features_of(search, [box])
-        return rows[0] if judged else None
-
     def features_of(self, search: Search, boxes: Sequence[verify.Box]) -> tuple[NDArray[np.float32], list[int]]:
         """Step 9's features of full-frame boxes (``verify.features_of``)."""
         frame = search.frame
