@@ -63,8 +63,8 @@ MARGIN = (0.25, 0.1)
 """Around a candidate's box, of its width and height."""
 PLATE_M = 0.03
 """A cone's orange ends this far above the ground (its base plate; none: 1.5 cm off, well inside the slack)."""
-MAX_CANDIDATES = 60
-"""Candidates judged per frame at most, the largest pieces' first."""
+MAX_CANDIDATES = 40
+"""Candidates judged per frame at most (``candidates``' order)."""
 FALSE_BUDGET = 0.012
 """False cones a frame the threshold allows, on images the model was not fitted on."""
 TAKEN_IOU = 0.2
@@ -159,8 +159,9 @@ def candidates(
     max_distance_m: float, taken: Sequence[Box] = (),
 ) -> list[tuple[Box, float]]:  # fmt: skip
     """Whole-cone boxes (and their forward distances) that the pieces in ``sources`` would belong to, standing
-    on flat ground, largest pieces first; none overlapping a box in ``taken`` (cones already found) or much
-    like one before it."""
+    on flat ground; the pieces that cover most of the cone they would belong to first (a cone's body, its lit
+    half; not a leaf that would belong to a cone a metre away), the larger first among equals; none overlapping
+    a box in ``taken`` (cones already found) or much like one before it; ``MAX_CANDIDATES`` at most."""
     if not len(sources):
         return []
     pieces = np.asarray(sources, np.float64).reshape(-1, 4)
@@ -170,8 +171,10 @@ def candidates(
     with np.errstate(divide="ignore"):
         forward = fy * (mount_height_m - PLATE_M) / below
     on_ground = (below > 2) & (forward <= max_distance_m)
-    x, w, forward = x[on_ground], w[on_ground], forward[on_ground]
+    x, w, h, forward = x[on_ground], w[on_ground], h[on_ground], forward[on_ground]
     height, width = fy * shape.height_m / forward, fx * shape.base_width_m / forward
+    first = np.argsort(-np.minimum(1.0, (w * h) / (width * height)), kind="stable")  # most of their cone first
+    x, w, forward, height, width = x[first], w[first], forward[first], height[first], width[first]
     top = (cy + fy * mount_height_m / forward) - height
     narrow = w < 0.8 * width  # centred, then left- and right-aligned
     lefts = np.stack([x + w / 2 - width / 2, x, x + w - width], axis=1).ravel()

@@ -200,3 +200,19 @@ def test_calibrate_fits_the_model_asked_for_and_its_threshold_on_images_left_out
     assert (scores[y == 1] > model.threshold).mean() > 0.5
     with pytest.raises(ValueError, match="at least 5 images"):
         calibrate.fit_verifier(x[:12], y[:12], origin[:12], hidden=hidden)
+
+
+def test_the_pieces_that_cover_most_of_the_cone_they_would_belong_to_are_looked_at_first() -> None:
+    shape = Shape()
+
+    def base_row(forward: float) -> float:
+        return 240.0 + 520.0 * (0.45 - verify.PLATE_M) / forward
+
+    far_height, far_width = 520.0 * shape.height_m / 13.0, 520.0 * shape.base_width_m / 13.0
+    body = (400.0, base_row(13.0) - 0.4 * far_height, far_width, 0.4 * far_height)  # 40 % of a cone at 13 m
+    leaf = (100.0, base_row(1.5) - 20.0, 40.0, 20.0)  # larger, but a few % of the cone 1.5 m away it would be
+    found = verify.candidates([leaf, body], shape=shape, max_distance_m=15.0, **CAMERA)
+    assert [round(distance) for _box, distance in found] == [13, 2, 2, 2], "the cone's body first, then the leaf's"
+    leaves = [(20.0 * k, base_row(1.5 + 0.01 * k) - 20.0, 40.0, 20.0) for k in range(3 * verify.MAX_CANDIDATES)]
+    crowded = verify.candidates([*leaves, body], shape=shape, max_distance_m=15.0, **CAMERA)
+    assert len(crowded) == verify.MAX_CANDIDATES and round(crowded[0][1]) == 13, "not crowded out by leaves"
