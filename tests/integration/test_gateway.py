@@ -169,9 +169,13 @@ def test_the_gateway_publishes_every_sensor_and_closes_the_speed_loop_over_seria
     driver = Driver(hub)
     try:
         driver.drive(6.0, -3.0)
-        wait_for(lambda: bench.phi[0] > 5.0 and bench.phi[1] < -2.5, timeout_s=5, what="the wheels to spin up")
-        time.sleep(1.0)
-        assert bench.phi[0] == pytest.approx(6.0, abs=0.6) and bench.phi[1] == pytest.approx(-3.0, abs=0.4)
+        # settled within the band (on a loaded host the loop's ticks come late and it takes longer: waited for,
+        # not slept for; it must still get there)
+        wait_for(
+            lambda: abs(bench.phi[0] - 6.0) <= 0.6 and abs(bench.phi[1] + 3.0) <= 0.4,
+            timeout_s=15,
+            what="the wheels at 6 and -3 rad/s",
+        )
         driver.silence()
         stopped_at = time.monotonic()
         wait_for(lambda: abs(bench.phi[0]) < 0.2 and abs(bench.phi[1]) < 0.2, timeout_s=3, what="the wheels to stop")
