@@ -59,7 +59,14 @@ def test_the_planner_answers_plan_route_over_zenoh(hub: Hub) -> None:
                 hub.client.call("planner", "plan_route", {"x_m": 200.0, "y_m": 0.0}, timeout_s=10)
             assert failure.value.reply.code == "goal_in_obstacle"
             # an obstacle on the route: added to the local layer, the goal replanned around it
+            before = len(routes)
             hub.client.call("planner", "plan_route", {"cone": "finish"}, timeout_s=10)
+            # the reply can come before the route it published reaches this subscriber (a loaded host)
+            wait_for(
+                lambda: len(routes) > before and decode(routes[-1][1], Route).goal_id == "finish",
+                timeout_s=5,
+                what="the route to the finish",
+            )
             first = decode(routes[-1][1], Route)
             seg = first.segments[0]
             mid = ((seg.start.x_m + seg.end.x_m) / 2, (seg.start.y_m + seg.end.y_m) / 2)
