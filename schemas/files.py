@@ -420,6 +420,16 @@ def toml_line(text: str, loc: tuple[str | int, ...]) -> int | None:
     return _TomlLines(text).line_of(loc)
 
 
+def explain(error: ValidationError, text: str, within: tuple[str, ...] = ()) -> tuple[int | None, str]:
+    """The line of TOML ``text`` and the reason for the first of ``error``'s complaints about the table at
+    ``within`` (the whole document by default)."""
+    first = error.errors()[0]
+    loc = (*within, *first["loc"])
+    field = ".".join(str(part) for part in loc) or "(top level)"
+    more = f" (and {error.error_count() - 1} more)" if error.error_count() > 1 else ""
+    return toml_line(text, loc), f"{field}: {first['msg']}{more}"
+
+
 def _split(dotted: str) -> list[str]:
     return [part.strip().strip("\"'") for part in dotted.split(".")]
 
@@ -447,12 +457,8 @@ def load_file(path: Path | str, model: type[M]) -> M:
     try:
         return model.model_validate(data)
     except ValidationError as error:
-        first = error.errors()[0]
-        loc = tuple(first["loc"])
-        field = ".".join(str(part) for part in loc) or "(top level)"
-        line = toml_line(text, loc)
-        more = f" (and {error.error_count() - 1} more)" if error.error_count() > 1 else ""
-        raise FileError(path, line, f"{field}: {first['msg']}{more}") from error
+        line, reason = explain(error, text)
+        raise FileError(path, line, reason) from error
 
 
 def load_mission(path: Path | str) -> Mission:

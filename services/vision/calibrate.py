@@ -51,7 +51,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import ValidationError
 
-from schemas.files import FileError, toml_line
+from schemas.files import FileError, explain, toml_line
 from services.vision import verify
 from services.vision.detector import Detector, PinholeCamera
 from services.vision.evaluate import COUNT_VISIBLE, MATCH_IOU
@@ -487,11 +487,9 @@ def read(path: Path) -> CalibrationFile:
                     raise ValueError(f"similarity.{name} needs min, min_optimal, max_optimal, max")
                 channels[name] = Bounds(min=values[0], min_optimal=values[1], max_optimal=values[2], max=values[3])
             similarity = Similarity(**channels)
-        verifier = _verifier(path, text, data["verifier"]) if "verifier" in data else None
-    except FileError:
-        raise
     except (OSError, tomllib.TOMLDecodeError, KeyError, TypeError, ValueError) as error:
         raise FileError(path, None, f"not a calibration file: {error}") from None
+    verifier = _verifier(path, text, data["verifier"]) if "verifier" in data else None
     return CalibrationFile((whole[0], whole[1], whole[2]), (body[0], body[1], body[2]), similarity, verifier)
 
 
@@ -500,10 +498,8 @@ def _verifier(path: Path, text: str, table: object) -> VerifierModel:
     try:
         model = VerifierModel.model_validate(table)
     except ValidationError as error:
-        first = error.errors()[0]
-        loc = ("verifier", *first["loc"])
-        where = ".".join(str(part) for part in loc)
-        raise FileError(path, toml_line(text, loc), f"not a calibration file: {where}: {first['msg']}") from None
+        line, reason = explain(error, text, ("verifier",))
+        raise FileError(path, line, f"not a calibration file: {reason}") from None
     try:
         verify.Verifier.of(model)  # its sizes fit the second look's features
     except ValueError as error:
