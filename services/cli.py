@@ -906,7 +906,7 @@ def vision_calibrate(
             f"{100 * figures[0]:.1f} % of cone pixels and {100 * figures[1]:.2f} % of background pixels above t_g"
         )
     if verifier is not None:
-        console.print(f"second look: fitted, threshold {verifier.threshold:.2f}")
+        console.print(f"second look: fitted, threshold {verifier.threshold:.2f}, veto {verifier.veto:.2f}")
     console.print(
         f"{found.samples} distance pairs: whole cone {found.coefficients}, body {found.body_coefficients}; "
         f"mean relative error {100 * found.mean_relative_error:.1f} %; wrote {output}"

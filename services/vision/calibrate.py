@@ -21,10 +21,11 @@ sets are one source among others):
   is run on every image; each candidate it would look at again is a sample,
   a cone where it covers a labelled cone at least half visible (IoU 0.5), the
   background where it is far from every one (IoU under 0.25), and each
-  labelled cone's own box, jittered twice, is one more cone. A logistic model
-  is fitted on all of them; its threshold is the score that lets
-  ``FALSE_BUDGET`` background candidates a frame through, each scored by a
-  model fitted without its fifth of the images (five-fold).
+  labelled cone's own box, jittered twice, is one more cone. The model (a
+  hidden layer, or logistic) is fitted on all of them; its threshold is the
+  score that lets ``FALSE_BUDGET`` background candidates a frame through, and
+  its veto the score that ``VETO_SHARE`` of the cone samples fall below, each
+  sample scored by a model fitted without its fifth of the images (five-fold).
 - **Distance** (the quadratic that corrects Eq. 26's a priori distance, as
   the paper regressed it): the detector with the new colours and no
   correction is run on the labelled cones with a distance; each match gives
@@ -313,18 +314,21 @@ def verifier_samples(
 def fit_verifier(
     features: NDArray[np.float32], labels: NDArray[np.int64], origin: NDArray[np.int64], *, hidden: int = verify.HIDDEN
 ) -> VerifierModel:
-    """The second look's model of ``hidden`` units (0: logistic) and its threshold (module docstring): the
-    threshold from the background candidates of every fifth of the images, each scored by a model fitted on the
-    other four fifths."""
+    """The second look's model of ``hidden`` units (0: logistic), its threshold and its veto (module docstring):
+    the threshold from the background candidates of every fifth of the images, the veto from their cone samples,
+    each scored by a model fitted on the other four fifths."""
     if len(set(origin.tolist())) < FOLDS or len(set(labels.tolist())) != 2:
         raise ValueError(f"fitting the second look needs at least {FOLDS} images with cones and background")
     held_out: list[NDArray[np.float64]] = []
+    cones: list[NDArray[np.float64]] = []
     for fold in range(FOLDS):
         held = origin % FOLDS == fold
         model = verify.fit(features[~held], labels[~held], hidden=hidden)
         held_out.append(model.scores(features[held & (labels == 0)]))
+        cones.append(model.scores(features[held & (labels == 1)]))
     threshold = verify.threshold_for(np.concatenate(held_out), len(set(origin.tolist())))
-    return verify.fit(features, labels, hidden=hidden).model(threshold)
+    veto = min(threshold, verify.veto_for(np.concatenate(cones)))
+    return verify.fit(features, labels, hidden=hidden).model(threshold, veto)
 
 
 def pairs_from_labels(
@@ -441,7 +445,8 @@ def verifier_text(model: VerifierModel) -> str:
     units = len(model.hidden)
     lines = [
         f"# the second look's model (verify.py): {units} hidden units of {model.inputs} features each, their",
-        "# biases, the output's weights and bias, the score a cone needs",
+        "# biases, the output's weights and bias, the score a cone needs, the score below which a cone found by",
+        "# steps 1-8 is dropped",
         "[verifier]",
     ]
     if units:
@@ -455,6 +460,7 @@ def verifier_text(model: VerifierModel) -> str:
         "]",
         f"bias = {model.bias:.6g}",
         f"threshold = {model.threshold:.6g}",
+        *([] if model.veto is None else [f"veto = {model.veto:.6g}"]),
     ]
     return "\n".join(lines) + "\n"
 

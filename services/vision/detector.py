@@ -28,7 +28,11 @@
    calibrate``), rejected beyond 15 m; bearing from the column.
 9. (Ours) A second look (``verify.py``): the whole cones that the pieces
    steps 4-7 refused would belong to, on the ground plane, each judged by
-   a fitted linear model of its gradients and colours.
+   a fitted model of its gradients and colours; the same model drops a
+   body without its top that steps 1-8 accepted and it scores below its
+   veto (on the validation set 6 of the 13 false bodies they accepted and
+   1 of the 43 true ones; of their whole cones 1 of 10 false and none of
+   249 true: not worth scoring every whole cone for).
 """
 
 from __future__ import annotations
@@ -716,11 +720,16 @@ class Detector:
 
     def second_look(self, search: Search, verifier: verify.Verifier) -> list[Detection]:
         """Step 9: the cones steps 1-8 found, a short one grown to the whole cone its base stands for where
-        ``verifier`` scores that as a cone, and the candidates from what they refused that it scores as cones,
-        best first, none overlapping a better one."""
+        ``verifier`` scores that as a cone, less those it scores below its veto, and the candidates from what
+        they refused that it scores as cones, best first, none overlapping a better one."""
         found = [self._grown(search, d, verifier) for d in search.found]
         boxes = self.candidates(search, taken=[d.box for d in found])
-        scores = self._scores(search, [box for box, _ in boxes], verifier)
+        # the veto is asked of a body without its top, the least a shape rule accepts (module docstring)
+        vetoing = [k for k, d in enumerate(found) if not d.whole] if verifier.veto > -math.inf else []
+        scores = self._scores(search, [_box(*found[k].box) for k in vetoing] + [box for box, _ in boxes], verifier)
+        mine, scores = scores[: len(vetoing)], scores[len(vetoing) :]
+        dropped = {k for k, score in zip(vetoing, mine, strict=True) if -math.inf < score < verifier.veto}
+        found = [d for k, d in enumerate(found) if k not in dropped]  # one too small to judge (-inf) is kept
         order = np.argsort(-scores, kind="stable")
         kept: list[tuple[verify.Box, float]] = []
         for k in order[: int((scores > verifier.threshold).sum())]:
@@ -733,6 +742,12 @@ class Detector:
         """``detection`` as the whole cone its lowest row stands for, where its box is ``verify.GROWN`` times
         shorter than that cone and ``verifier`` scores the cone's box as one (the body below a band that no
         rule joined to its top, a lit half); else as it was."""
+        camera, (_x, y, _w, h) = search.frame.camera, detection.box
+        if camera.mount_height_m is None or y + h <= camera.cy + 2:
+            return detection
+        forward = verify.ground_forward(y + h, fy=camera.fy, cy=camera.cy, mount_height_m=camera.mount_height_m)
+        if camera.fy * self.table.shape.height_m / forward < verify.GROWN * h:
+            return detection  # the cone at its base is not that much taller (most found cones): nothing to ask
         boxes = [
             (box, forward)
             for box, forward in self.candidates(search, [_box(*detection.box)], taken=[])

@@ -122,16 +122,20 @@ SHIPPED_VERIFIER = Path(__file__).parent / "verifier.toml"
 
 class VerifierModel(Section):
     """The second look's model (``verify.py``): its hidden units' weights of the features and biases (none: the
-    logistic model on the features), the output's weights, bias and the score a cone needs."""
+    logistic model on the features), the output's weights, bias, the score a cone needs and the score below which
+    a cone steps 1-8 found is dropped (none: never)."""
 
     hidden: list[list[float]] = Field(default_factory=list, max_length=256)
     hidden_bias: list[float] = Field(default_factory=list, max_length=256)
     weights: list[float] = Field(min_length=1, max_length=4096)
     bias: float
     threshold: float
+    veto: float | None = None
 
     @model_validator(mode="after")
     def _layers_fit(self) -> VerifierModel:
+        if self.veto is not None and self.veto > self.threshold:
+            raise ValueError(f"veto {self.veto} above the threshold {self.threshold}")
         if len(self.hidden_bias) != len(self.hidden):
             raise ValueError(f"{len(self.hidden)} hidden units but {len(self.hidden_bias)} hidden biases")
         if self.hidden and len(self.weights) != len(self.hidden):

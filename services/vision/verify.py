@@ -29,7 +29,11 @@ calibrate`` on labelled photos (``fit``: the candidates of every image,
 positive where one covers a labelled cone, and the labelled boxes
 jittered), gives a score; a box above the fitted threshold is a cone. The
 threshold is chosen on a fifth of the images that the model was not fitted
-on, for at most ``FALSE_BUDGET`` false cones a frame there. (The hidden
+on, for at most ``FALSE_BUDGET`` false cones a frame there. The same model
+has the last word on the cones steps 1-8 accepted: one it scores below the
+*veto* is dropped (an orange post or a hydrant's body that the shape rules
+let through), the veto being the score that ``VETO_SHARE`` of the cone
+samples in the left-out fifths fall below. (The hidden
 layer, against the logistic model on the same features that stood here
 before: on the tuning split's held-out fifths, 92.2 % of the cone samples
 above the threshold against 86.8 %, at the same false budget; the README's
@@ -43,6 +47,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -65,8 +70,10 @@ PLATE_M = 0.03
 """A cone's orange ends this far above the ground (its base plate; none: 1.5 cm off, well inside the slack)."""
 MAX_CANDIDATES = 40
 """Candidates judged per frame at most (``candidates``' order)."""
-FALSE_BUDGET = 0.012
+FALSE_BUDGET = 0.02
 """False cones a frame the threshold allows, on images the model was not fitted on."""
+VETO_SHARE = 0.02
+"""Of the cone samples in images the model was not fitted on, the share scored below the veto."""
 TAKEN_IOU = 0.2
 """A candidate overlapping a cone already found this much is that cone."""
 GROWN = 1.25
@@ -113,11 +120,15 @@ class Verifier:
     hidden: NDArray[np.float64] | None = None
     """Per unit, its weights of the features (units x ``FEATURES``)."""
     hidden_bias: NDArray[np.float64] | None = None
+    veto: float = -np.inf
+    """A cone steps 1-8 found that scores below this is dropped (-inf: none is)."""
 
     def __post_init__(self) -> None:
         inputs = FEATURES if self.hidden is None else self.hidden.shape[0]
         if self.weights.shape != (inputs,):
             raise ValueError(f"a verifier has {inputs} weights, not {self.weights.shape[0]}")
+        if self.veto > self.threshold:
+            raise ValueError(f"a verifier's veto ({self.veto}) is above its threshold ({self.threshold})")
         numbers = [self.weights, np.array([self.bias, self.threshold])]
         if self.hidden is not None:
             if self.hidden.ndim != 2 or self.hidden.shape[1] != FEATURES:
@@ -133,15 +144,17 @@ class Verifier:
         """The model a calibration file's ``[verifier]`` table describes; ``ValueError`` if its sizes do not fit."""
         hidden = np.asarray(model.hidden, np.float64) if model.hidden else None
         hidden_bias = np.asarray(model.hidden_bias, np.float64) if model.hidden else None
-        return cls(np.asarray(model.weights, np.float64), model.bias, model.threshold, hidden, hidden_bias)
+        veto = -np.inf if model.veto is None else model.veto
+        return cls(np.asarray(model.weights, np.float64), model.bias, model.threshold, hidden, hidden_bias, veto)
 
-    def model(self, threshold: float) -> VerifierModel:
-        """The calibration file's table of this model with ``threshold``."""
+    def model(self, threshold: float, veto: float | None = None) -> VerifierModel:
+        """The calibration file's table of this model with ``threshold`` and ``veto`` (None: no veto)."""
         hidden = [] if self.hidden is None else self.hidden.tolist()
         hidden_bias = [] if self.hidden_bias is None else self.hidden_bias.tolist()
         return VerifierModel(
-            hidden=hidden, hidden_bias=hidden_bias, weights=self.weights.tolist(), bias=self.bias, threshold=threshold
-        )
+            hidden=hidden, hidden_bias=hidden_bias, weights=self.weights.tolist(), bias=self.bias,
+            threshold=threshold, veto=veto,
+        )  # fmt: skip
 
     def scores(self, features: NDArray[np.float32]) -> NDArray[np.float64]:
         """The scores of candidates' features (one row each)."""
@@ -169,7 +182,7 @@ def candidates(
     x, y, w, h = pieces.T
     below = y + h - cy  # the piece's lowest row, under the horizon
     with np.errstate(divide="ignore"):
-        forward = fy * (mount_height_m - PLATE_M) / below
+        forward = ground_forward(y + h, fy=fy, cy=cy, mount_height_m=mount_height_m)
     on_ground = (below > 2) & (forward <= max_distance_m)
     x, w, h, forward = x[on_ground], w[on_ground], h[on_ground], forward[on_ground]
     height, width = fy * shape.height_m / forward, fx * shape.base_width_m / forward
@@ -202,6 +215,12 @@ def candidates(
         if len(kept) >= MAX_CANDIDATES:
             break
     return [((b[0], b[1], b[2], b[3]), d) for b, d in zip(boxes[kept].tolist(), distances[kept].tolist(), strict=True)]
+
+
+def ground_forward(bottom: Any, *, fy: float, cy: float, mount_height_m: float) -> Any:
+    """The forward distance of a cone on flat ground whose lowest orange row is ``bottom`` (a number or an
+    array; a row at or above the horizon is no distance: inf or negative)."""
+    return fy * (mount_height_m - PLATE_M) / (bottom - cy)
 
 
 def ious(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -360,6 +379,11 @@ def fit(
     # standardising folded into the hidden units: tanh(((x - mean) / spread) W + b) = tanh(x W' + b')
     units = params[0] / spread[:, None]
     return Verifier(params[2], float(params[3][0]), 0.0, units.T.copy(), params[1] - (mean / spread) @ params[0])
+
+
+def veto_for(cone_scores: NDArray[np.float64], share: float = VETO_SHARE) -> float:
+    """The score that ``share`` of the cone samples ``cone_scores`` fall below."""
+    return float(np.quantile(cone_scores, share))
 
 
 def threshold_for(scores: NDArray[np.float64], frames: int, budget: float = FALSE_BUDGET) -> float:

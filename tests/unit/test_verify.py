@@ -120,6 +120,7 @@ def test_a_model_with_a_hidden_layer_scores_through_its_units_and_round_trips_it
     again = verify.Verifier.of(model.model(0.25))
     assert again.hidden is not None and np.array_equal(again.hidden, units)
     assert again.score(features) == model.score(features) and again.threshold == 0.25
+    assert again.veto == -math.inf and verify.Verifier.of(model.model(0.25, -3.0)).veto == -3.0
 
 
 def test_a_verifier_refuses_numbers_that_do_not_fit() -> None:
@@ -133,8 +134,11 @@ def test_a_verifier_refuses_numbers_that_do_not_fit() -> None:
         verify.Verifier(np.zeros(2), 0.0, 1.0, np.zeros((2, verify.FEATURES)), np.zeros(3))
     with pytest.raises(ValueError, match="2 weights, not 3"):
         verify.Verifier(np.zeros(3), 0.0, 1.0, np.zeros((2, verify.FEATURES)), np.zeros(2))
+    with pytest.raises(ValueError, match="veto"):
+        verify.Verifier(np.zeros(verify.FEATURES), 0.0, 1.0, veto=1.5)
     model = verify.Verifier(np.ones(verify.FEATURES), -1.0, 0.0)
     assert model.score(np.ones(verify.FEATURES, np.float32)) == verify.FEATURES - 1.0
+    assert model.veto == -math.inf, "no veto unless fitted"
 
 
 def test_a_wide_piece_stands_on_the_runs_of_cone_coloured_columns_of_its_lowest_rows() -> None:
@@ -198,6 +202,10 @@ def test_calibrate_fits_the_model_asked_for_and_its_threshold_on_images_left_out
     # on, no more than that
     assert (scores[y == 0] > model.threshold).sum() <= verify.FALSE_BUDGET * 100 + 1
     assert (scores[y == 1] > model.threshold).mean() > 0.5
+    # the veto: about VETO_SHARE of the cone samples below it on images left out, fewer on those fitted on
+    assert model.veto is not None and model.veto <= model.threshold
+    assert (scores[y == 1] < model.veto).mean() <= verify.VETO_SHARE
+    assert (scores[y == 0] < model.veto).mean() > 0.5, "most of the background is below it"
     with pytest.raises(ValueError, match="at least 5 images"):
         calibrate.fit_verifier(x[:12], y[:12], origin[:12], hidden=hidden)
 

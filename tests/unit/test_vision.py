@@ -27,7 +27,7 @@ from services.vision.detector import (
     lookup_tables,
 )
 from services.vision.evaluate import evaluate
-from services.vision.settings import Bounds, Similarity, VisionTable
+from services.vision.settings import Bounds, Similarity, VerifierModel, VisionTable
 from services.vision.tracker import Tracker, predict_state
 from services.vision.verify import iou
 
@@ -272,7 +272,7 @@ def test_calibration_fits_robustly_and_round_trips(tmp_path) -> None:
                             a=Bounds(min=140, min_optimal=160, max_optimal=230, max=250),
                             b=Bounds(min=150, min_optimal=170, max_optimal=210, max=230))  # fmt: skip
     units = np.random.default_rng(5).normal(0.0, 0.1, (3, verify.FEATURES))
-    model = verify.Verifier(np.array([1.0, -2.0, 0.5]), 0.25, 1.5, units, np.array([0.1, 0.0, -0.1])).model(1.5)
+    model = verify.Verifier(np.array([1.0, -2.0, 0.5]), 0.25, 1.5, units, np.array([0.1, 0.0, -0.1])).model(1.5, -2.0)
     path = tmp_path / "calibration.toml"
     write(path, Calibration(found.coefficients, found.body_coefficients, 80, 0.01, similarity, (0.9, 0.01), model))
     text = path.read_text()
@@ -282,6 +282,10 @@ def test_calibration_fits_robustly_and_round_trips(tmp_path) -> None:
     assert back.similarity == similarity
     assert back.verifier is not None and np.allclose(back.verifier.hidden, units, rtol=1e-5, atol=1e-7)
     assert back.verifier.weights == model.weights and back.verifier.threshold == 1.5
+    assert back.verifier.veto == -2.0
+    path.write_text(text.replace("veto = -2", "veto = 2"))
+    with pytest.raises(ValueError, match=r"calibration\.toml:\d+: not a calibration file: .*veto 2.0 above"):
+        read(path)
     path.write_text(text.replace("b = [150.0", "b = [250.0"))
     with pytest.raises(ValueError, match=r"calibration\.toml: not a calibration file"):
         read(path)
@@ -365,6 +369,29 @@ def test_a_cone_found_only_in_a_piece_is_found_whole_by_the_second_look() -> Non
     assert found[0].distance_m == pytest.approx(math.hypot(label.forward_m, label.left_m), rel=0.1)
     whole = [d for d in Detector(TABLE).detect(image, camera) if iou(d.box, label.box) >= 0.5]
     assert [d.measure for d in whole] == ["height"], "a whole cone is the pipeline's own"
+
+
+def test_a_body_steps_1_8_accept_is_dropped_where_the_model_scores_it_below_its_veto() -> None:
+    """The second look has the last word on a body without its top that the shape rules accept: below the
+    model's veto it is dropped, at or above it (or with no veto, as in a calibration file of before) it stays;
+    a whole cone is not asked."""
+    far, far_label, far_camera = _open_field_cone(13.0)  # steps 1-8 accept its body alone (the test below)
+    near, near_label, near_camera = _open_field_cone(5.0)  # and this one whole
+
+    def found_with(bias: float, veto: float | None) -> tuple[list[str], list[str]]:
+        model = VerifierModel(weights=[0.0] * verify.FEATURES, bias=bias, threshold=1.0, veto=veto)
+        detector = Detector(TABLE.model_copy(update={"verifier": model}))
+        return (
+            [d.measure for d in detector.detect(far, far_camera) if iou(d.box, far_label.box) >= 0.3],
+            [d.measure for d in detector.detect(near, near_camera) if iou(d.box, near_label.box) >= 0.5],
+        )
+
+    assert found_with(-1.0, None) == (["width"], ["height"]), "steps 1-8 find both, the far one by its body"
+    assert found_with(-1.0, 0.0) == ([], ["height"]), "scored -1, below the veto: the body is dropped"
+    assert found_with(0.5, 0.0) == (["width"], ["height"]), "scored 0.5: no cone to add, but above the veto"
+    assert found_with(-1.0, -1.0) == (["width"], ["height"]), "at the veto"
+    shipped = Detector(TABLE).verifier
+    assert shipped is not None and shipped.veto < shipped.threshold
 
 
 @pytest.mark.parametrize("distance_m", [4.0, 6.0])
