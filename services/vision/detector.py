@@ -216,9 +216,16 @@ class Detector:
         similarity = table.similarity
         self.table_la = (self.luts[0][:, None] * _trapezoid(scaled, similarity.a)).astype(np.float32).ravel()
         self.table_b = _trapezoid(scaled, similarity.b).astype(np.float32).ravel()
-        # the a and b values that some lightness makes cone-coloured: every other pixel's similarity is 0
-        self.possible_a: NDArray[np.uint8] = np.asarray((self.table_la.reshape(256, 256) > 0.0).any(axis=0), np.uint8)
-        self.possible_b: NDArray[np.uint8] = np.asarray((self.table_b.reshape(256, 256) > 0.0).any(axis=0), np.uint8)
+        # the a and b values that some lightness makes cone-coloured (their hull): every other pixel's
+        # similarity is 0
+        possible_a = np.flatnonzero((self.table_la.reshape(256, 256) > 0.0).any(axis=0))
+        possible_b = np.flatnonzero((self.table_b.reshape(256, 256) > 0.0).any(axis=0))
+        self.possible: tuple[tuple[int, int, int], tuple[int, int, int]] | None = None
+        if len(possible_a) and len(possible_b):
+            self.possible = (
+                (0, int(possible_a[0]), int(possible_b[0])),
+                (255, int(possible_a[-1]), int(possible_b[-1])),
+            )
         self.coefficients = {True: table.distance_coefficients, False: table.body_distance_coefficients}
         self.verifier = verify.Verifier.of(table.verifier) if table.second_look else None
 
@@ -255,21 +262,21 @@ class Detector:
 
         Every input is an 8-bit (L, a) or (L, b) pair, so the terms are
         precomputed off-line, exactly, in two 256 x 256 tables (L's term folded
-        into a's): two lookups and a product per pixel. Only pixels whose a and
-        b some lightness makes cone-coloured are looked up (two 256-entry
-        tables say which: a few percent of a frame); the rest are 0.
+        into a's): two lookups and a product per pixel. Only pixels within the
+        range of a and of b that some lightness makes cone-coloured are looked
+        up (a few percent of a frame); the rest are 0.
         """
-        L, a, b = (np.asarray(channel, np.uint8) for channel in cv2.split(lab))
         out = np.zeros(lab.shape[:2], np.float32)
-        where: NDArray[np.integer[Any] | np.floating[Any]] | None = cv2.findNonZero(
-            cv2.bitwise_and(cv2.LUT(a, self.possible_a), cv2.LUT(b, self.possible_b))
-        )
+        if self.possible is None:
+            return out
+        where: NDArray[np.integer[Any] | np.floating[Any]] | None = cv2.findNonZero(cv2.inRange(lab, *self.possible))
         if where is None:
             return out
         points = where.reshape(-1, 2)
-        xs, ys = points[:, 0], points[:, 1]
-        rows = L[ys, xs].astype(np.intp) << 8
-        out[ys, xs] = self.table_la[rows | a[ys, xs]] * self.table_b[rows | b[ys, xs]]
+        flat = points[:, 1].astype(np.intp) * lab.shape[1] + points[:, 0]  # flat indices: the fastest gather
+        pixels = np.take(np.ascontiguousarray(lab).reshape(-1, 3), flat, axis=0)
+        rows = pixels[:, 0].astype(np.intp) << 8
+        np.put(out, flat, np.take(self.table_la, rows | pixels[:, 1]) * np.take(self.table_b, rows | pixels[:, 2]))
         return out
 
     def seeds(self, similarity: NDArray[np.float32]) -> Seeds | None:
