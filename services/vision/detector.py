@@ -196,10 +196,10 @@ NO_VEIL = 4.0
 """A black level below this (0-255, every channel) is no veil: the frame is left as it is."""
 
 
-def _slope(x: NDArray[np.int64], y: NDArray[np.float64]) -> float:
+def _slope(x: NDArray[np.integer[Any]], y: NDArray[np.integer[Any]]) -> float:
     """Least-squares slope of y on x (the regressed edge line)."""
-    xm = x - x.mean()
-    return float((xm * (y - y.mean())).sum() / (xm * xm).sum())
+    xm = x - x.sum() / len(x)
+    return float((xm @ (y - y.sum() / len(y))) / (xm @ xm))
 
 
 class Detector:
@@ -335,12 +335,11 @@ class Detector:
                     continue
             # grow from the seed nearest the centroid (edge pixels are blended with the background), and
             # again from a seed the region did not reach (a colour edge inside the group), a few times at most
-            wy, wx = np.nonzero(labels[y - by : y - by + h, x - bx : x - bx + w] == component)
-            for _ in range(4 if len(wy) >= 10 else 1):
-                open_seeds = mask[wy + y + 1, wx + x + 1] == 0
-                if not open_seeds.any() or len(grown) >= limit:
+            own = labels[y - by : y - by + h, x - bx : x - bx + w] == component
+            for _ in range(4 if stats[component, cv2.CC_STAT_AREA] >= 10 else 1):
+                wy, wx = np.nonzero(own & (mask[y + 1 : y + h + 1, x + 1 : x + w + 1] == 0))  # its open seeds
+                if not len(wy) or len(grown) >= limit:
                     break
-                wy, wx = wy[open_seeds], wx[open_seeds]
                 nearest = int(np.argmin((wx + x - gx) ** 2 + (wy + y - gy) ** 2))
                 fill(int(x + wx[nearest]), int(y + wy[nearest]))
         out = []
@@ -456,12 +455,10 @@ class Detector:
         height to width are checked.
         """
         sh = self.table.shape
-        ys, xs = segment.ys.astype(np.float64), segment.xs.astype(np.float64)
-        cy, cx = ys.mean(), xs.mean()
-        small = int(segment.ys.max() - segment.ys.min()) + 1 < SMALL_PX
-        u = xs - cx
+        ys, xs = segment.ys, segment.xs
+        small = int(ys.max() - ys.min()) + 1 < SMALL_PX
         if not cut and not small:  # a few rows have no axis to speak of
-            v = ys - cy
+            u, v = xs - xs.sum() / len(xs), ys - ys.sum() / len(ys)
             # the principal axes of the second moments (the 2 x 2 covariance's eigenvectors, in closed form):
             # the major one at this angle from the image's rows, the other square to it
             major = 0.5 * math.atan2(2.0 * float(u @ v), float(u @ u) - float(v @ v))
@@ -471,22 +468,22 @@ class Detector:
                 return Verdict(False, False, 0.0, 0.0, 0.0)
         # measured along the image's rows: turning a cone found in parts (one lit half, a top without its
         # other half) onto its principal axis skews it more than a lean of a few degrees does
-        rows = segment.ys.astype(np.int64)
+        rows, cols = ys, xs
         if (rows[1:] < rows[:-1]).any():  # a grown region's pixels come row by row; a joined one's do not
             order = np.argsort(rows, kind="stable")
-            rows, u = rows[order], u[order]
+            rows, cols = rows[order], cols[order]
         starts = np.flatnonzero(np.concatenate(([True], rows[1:] != rows[:-1])))
         unique = rows[starts]
         if len(unique) < 4:
             return Verdict(False, False, 0.0, 0.0, 0.0)
-        left = np.minimum.reduceat(u, starts)
-        right = np.maximum.reduceat(u, starts)
+        left = np.minimum.reduceat(cols, starts)
+        right = np.maximum.reduceat(cols, starts)
         widths = right - left + 1
-        fill = len(u) / float(widths.sum())  # a row of a cone is orange across; a pile of leaves is not
+        fill = len(cols) / float(widths.sum())  # a row of a cone is orange across; a pile of leaves is not
         if fill < sh.min_fill and not small:
             return Verdict(False, False, 0.0, 0.0, 0.0)
         fifth = max(1, len(unique) // 5)
-        taper = float(widths[:fifth].mean() / widths[-fifth:].mean())
+        taper = float(widths[:fifth].sum() / widths[-fifth:].sum())  # of the mean widths: as many rows each
         m_left, m_right = _slope(unique, left), _slope(unique, right)
         angle = math.degrees(math.atan(m_right) - math.atan(m_left))  # positive when it widens downward
         height = float(unique[-1] - unique[0] + 1)

@@ -17,7 +17,7 @@ same on the simulator's own camera (``looks="plain"``); then the full-frame time
 same without the second look and round one's, taking turns on every frame (their ratios hold on a machine
 whose pace drifts within a run). Targets: recall >= 95 %,
 <= 0.05 false cones per frame, distance error <= 8 % at the median, full
-frame <= 4 ms median.
+frame <= 4 ms median. OpenCV runs on one thread, as in the vision service.
 
 ``paper`` is the detector as the vision service runs it (steps 1-9); ``no-second`` the same without the second
 look (``verify.py``), steps 1-8 alone. ``round-one`` is the detector as it stood before issue 17
@@ -38,6 +38,7 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from schemas.robot import RobotDescription  # noqa: E402
+from services.common.service import share_the_cores  # noqa: E402
 from services.tools.vision_dataset import HELD_OUT_SEED, generate  # noqa: E402
 from services.vision.baseline import detect_hsv  # noqa: E402
 from services.vision.detector import Detector, PinholeCamera  # noqa: E402
@@ -48,6 +49,8 @@ from services.vision.tracker import Tracker  # noqa: E402
 from services.vision.verify import iou  # noqa: E402
 from tests.bench import round_one_detector  # noqa: E402
 
+FRAMES = 1000
+"""Frames of each set: at 420 (before) a cone was 0.4 points of recall, as much as the changes it was to show."""
 TARGETS = {"recall": 0.95, "false_per_frame": 0.05, "distance_median": 0.08, "full_ms": 4.0}
 
 
@@ -134,9 +137,10 @@ def interleaved_ms(labelled: object, detectors: list[tuple[str, Callable[..., ob
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--frames", type=int, default=420)
+    parser.add_argument("--frames", type=int, default=FRAMES)
     parser.add_argument("--seed", type=int, default=HELD_OUT_SEED)
     args = parser.parse_args()
+    share_the_cores()  # OpenCV on one thread, as the vision service runs it
     paper = Detector(VisionTable())
     first_look = Detector(VisionTable(second_look=False))
     old = round_one_detector.Detector(round_one_table())
