@@ -45,6 +45,7 @@ model is about 8 300 numbers in the calibration file.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -242,13 +243,15 @@ def feet(similarity: NDArray[np.float32], box: Box, t_g: float, shape: Shape) ->
     if w <= WIDE * h * shape.base_width_m / shape.height_m or w < 3 or h < 2:
         return []
     rows = max(2, round(FOOT_ROWS * h))
-    lit = similarity[y + h - rows : y + h, x : x + w].max(axis=0) > t_g
-    if not lit.any():
+    at = np.flatnonzero((similarity[y + h - rows : y + h, x : x + w] > t_g).any(axis=0)).tolist()
+    if not at:
         return []
-    columns = np.flatnonzero(lit)
-    gaps = np.flatnonzero(np.diff(columns) > 2).tolist()
-    at = columns.tolist()
-    runs = zip([at[0], *(at[g + 1] for g in gaps)], [*(at[g] for g in gaps), at[-1]], strict=True)
+    runs, first = [], at[0]
+    for before, column in itertools.pairwise(at):
+        if column - before > 2:
+            runs.append((first, before))
+            first = column
+    runs.append((first, at[-1]))
     widest = sorted(runs, key=lambda run: run[0] - run[1])[:3]
     return [(float(x + a), float(y), float(b - a + 1), float(h)) for a, b in widest if b - a + 1 < 0.8 * w]
 
