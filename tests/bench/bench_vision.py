@@ -17,9 +17,10 @@ same on the simulator's own camera (``looks="plain"``); then the full-frame time
 same without the second look and round one's, taking turns on every frame (their ratios hold on a machine
 whose pace drifts within a run). Targets: recall >= 95 %,
 <= 0.05 false cones per frame, distance error <= 8 % at the median, full
-frame <= 4 ms median, from the detectors taking turns (a pass of its own meets whatever pace the machine
-has then: round one's unchanged detector took 2.5, 4.4 and 3.8 ms a frame in three runs within fifteen
-minutes). OpenCV runs on one thread, as in the vision service.
+frame <= 4 ms median (the paper's own pass, as the service runs it: one detector on frame after frame; a
+pass meets whatever pace this shared machine has then, round one's unchanged detector took 2.5, 4.4 and 3.8
+ms a frame in three runs within fifteen minutes, so the table of the detectors taking turns says how they
+compare). OpenCV runs on one thread, as in the vision service.
 
 ``paper`` is the detector as the vision service runs it (steps 1-9); ``no-second`` the same without the second
 look (``verify.py``), steps 1-8 alone. ``round-one`` is the detector as it stood before issue 17
@@ -163,12 +164,12 @@ def main() -> int:
                     "recall": report.by_condition["all"].recall,
                     "false_per_frame": report.by_condition["all"].false_per_frame,
                     "distance_median": report.by_condition["all"].error(0.5),
+                    "full_ms": report.by_condition["all"].median_ms,
                     "roi_ms": roi_ms(paper, labelled),
                 }
                 turns = interleaved_ms(
                     labelled, [("paper", paper.detect), ("no-second", first_look.detect), ("round-one", old.detect)]
                 )
-                summary["full_ms"] = turns["paper"]  # the pace every detector met, not that of one pass
     print("\nfull frame, the detectors taking turns on each frame (median ms, and as a multiple of round one's):")
     for name, ms in turns.items():
         print(f"{name:10s} {ms:6.2f} ms  {ms / turns['round-one']:5.2f}x")
