@@ -194,6 +194,8 @@ SMALL_WIDEST = 0.5
 """... and its widest row in its lower half."""
 NO_VEIL = 4.0
 """A black level below this (0-255, every channel) is no veil: the frame is left as it is."""
+UNVEIL_EXACT = 224
+"""Black levels below this are taken off exactly (above, a frame all but white, the float map may differ by 1)."""
 
 
 def _slope(x: NDArray[np.integer[Any]], y: NDArray[np.integer[Any]]) -> float:
@@ -558,11 +560,14 @@ class Detector:
         black = np.partition(sample, k, axis=0)[k].astype(np.float32)
         if float(black.max()) < NO_VEIL:
             return processed
-        levels = np.arange(256, dtype=np.float32)[:, None]
-        table = np.clip((levels - black[None, :]) * 255.0 / np.maximum(1.0, 255.0 - black[None, :]), 0, 255)
-        tables = table.astype(np.uint8).T.copy()
-        # one channel at a time: OpenCV's lookup with a three-channel table takes 1.3 times as long
-        return np.asarray(cv2.merge([cv2.LUT(c, t) for c, t in zip(cv2.split(processed), tables, strict=True)]))
+        # each channel stretched from its black level to 255, its floor, clipped: one affine map a pixel, which
+        # OpenCV applies 5 times as fast as a lookup table on one thread; it rounds, so 0.499 less is the floor
+        # (the same as the exact stretch's for every 8-bit value and black level under 224: ``UNVEIL_EXACT``)
+        gain = 255.0 / np.maximum(1.0, 255.0 - black)
+        stretch = np.zeros((3, 4), np.float32)
+        stretch[[0, 1, 2], [0, 1, 2]] = gain
+        stretch[:, 3] = -black * gain - 0.499
+        return np.asarray(cv2.transform(processed, stretch), np.uint8)
 
     def distance(self, size_px: float, camera: PinholeCamera, whole: bool = True) -> tuple[float, float]:
         """Step 8: Eq. 26's a priori forward distance and its quadratic correction.

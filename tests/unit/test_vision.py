@@ -18,6 +18,7 @@ from services.tools.vision_dataset import camera_of, generate
 from services.vision import verify
 from services.vision.calibrate import Calibration, fit, read, write
 from services.vision.detector import (
+    UNVEIL_EXACT,
     Detection,
     Detector,
     PinholeCamera,
@@ -79,6 +80,30 @@ def test_preprocessing_removes_a_bright_speck() -> None:
     image[20, 20] = (255, 255, 255)
     out = Detector(TABLE).preprocess(image)
     assert tuple(out[20, 20]) == (30, 100, 230)
+
+
+def test_a_veil_of_haze_is_taken_off_each_channel_and_a_clear_frame_is_left_as_it_is() -> None:
+    rng = np.random.default_rng(2)
+    clear = rng.integers(0, 256, (120, 160, 3)).astype(np.uint8)
+    black = np.array([40.0, 25.0, 10.0])  # a bluish haze: each channel's darkest level lifted by its own
+    veiled = np.round(black + clear * (255.0 - black) / 255.0).astype(np.uint8)
+    detector = Detector(TABLE)
+    out = detector.unveil(veiled, veiled)
+    assert out.dtype == np.uint8 and out.shape == clear.shape
+    # the black level is a low percentile, not the minimum: a little of each channel is clipped to 0
+    assert np.abs(out.astype(int) - clear.astype(int)).mean() < 2.0
+    assert tuple(out.reshape(-1, 3).max(axis=0)) == (255, 255, 255)
+    assert np.array_equal(detector.unveil(clear, clear), clear), "a black level under NO_VEIL: no veil"
+    # each channel's stretch is the floor of (v - black) 255 / (255 - black), clipped, for every 8-bit value
+    # and every black level below UNVEIL_EXACT, whatever OpenCV's path (a wide image takes its vector code)
+    levels = np.tile(np.arange(256, dtype=np.uint8)[:, None, None], (1, 600, 3))
+    for level in range(4, UNVEIL_EXACT, 3):
+        blacks = np.array([level, max(0, level - 40), (level * 7) % UNVEIL_EXACT], np.float64)
+        frame = np.zeros((16, 16, 3), np.uint8)
+        frame[:] = blacks.astype(np.uint8)  # a frame whose every pixel is its black level
+        exact = np.clip(np.floor((np.arange(256)[:, None] - blacks) * 255.0 / (255.0 - blacks)), 0, 255)
+        assert np.array_equal(detector.unveil(levels, frame)[:, 0, :], exact.astype(np.uint8)), level
+        assert np.array_equal(detector.unveil(levels, frame), np.repeat(exact.astype(np.uint8)[:, None], 600, 1))
 
 
 def orange_scene() -> np.ndarray:
