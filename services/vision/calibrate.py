@@ -445,8 +445,8 @@ def verifier_text(model: VerifierModel) -> str:
     units = len(model.hidden)
     lines = [
         f"# the second look's model (verify.py): {units} hidden units of {model.inputs} features each, their",
-        "# biases, the output's weights and bias, the score a cone needs, the score below which a cone found by",
-        "# steps 1-8 is dropped",
+        "# biases, the output's weights and bias, the score a cone needs, the score below which a body without",
+        "# its top that steps 1-8 found is dropped",
         "[verifier]",
     ]
     if units:

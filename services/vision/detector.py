@@ -758,11 +758,7 @@ class Detector:
         forward = verify.ground_forward(y + h, fy=camera.fy, cy=camera.cy, mount_height_m=camera.mount_height_m)
         if camera.fy * self.table.shape.height_m / forward < verify.GROWN * h:
             return detection  # the cone at its base is not that much taller (most found cones): nothing to ask
-        boxes = [
-            (box, forward)
-            for box, forward in self.candidates(search, [_box(*detection.box)], taken=[])
-            if box[3] >= verify.GROWN * detection.box[3]
-        ]
+        boxes = self.candidates(search, [_box(*detection.box)], taken=[])  # each as tall as the cone above
         scores = self._scores(search, [box for box, _ in boxes], verifier)
         if not boxes or scores.max() <= verifier.threshold:
             return detection

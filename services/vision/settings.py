@@ -123,7 +123,7 @@ SHIPPED_VERIFIER = Path(__file__).parent / "verifier.toml"
 class VerifierModel(Section):
     """The second look's model (``verify.py``): its hidden units' weights of the features and biases (none: the
     logistic model on the features), the output's weights, bias, the score a cone needs and the score below which
-    a cone steps 1-8 found is dropped (none: never)."""
+    a body without its top that steps 1-8 found is dropped (none: never)."""
 
     hidden: list[list[float]] = Field(default_factory=list, max_length=256)
     hidden_bias: list[float] = Field(default_factory=list, max_length=256)

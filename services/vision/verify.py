@@ -30,10 +30,10 @@ positive where one covers a labelled cone, and the labelled boxes
 jittered), gives a score; a box above the fitted threshold is a cone. The
 threshold is chosen on a fifth of the images that the model was not fitted
 on, for at most ``FALSE_BUDGET`` false cones a frame there. The same model
-has the last word on the cones steps 1-8 accepted: one it scores below the
-*veto* is dropped (an orange post or a hydrant's body that the shape rules
-let through), the veto being the score that ``VETO_SHARE`` of the cone
-samples in the left-out fifths fall below. (The hidden
+has the last word on a body without its top that steps 1-8 accepted: one
+it scores below the *veto* is dropped (an orange post or a barrel's body
+that the shape rules let through), the veto being the score that
+``VETO_SHARE`` of the cone samples in the left-out fifths fall below. (The hidden
 layer, against the logistic model on the same features that stood here
 before: on the tuning split's held-out fifths, 92.2 % of the cone samples
 above the threshold against 86.8 %, at the same false budget; the README's
@@ -122,7 +122,7 @@ class Verifier:
     """Per unit, its weights of the features (units x ``FEATURES``)."""
     hidden_bias: NDArray[np.float64] | None = None
     veto: float = -np.inf
-    """A cone steps 1-8 found that scores below this is dropped (-inf: none is)."""
+    """A body without its top that steps 1-8 found, scoring below this, is dropped (-inf: none is)."""
 
     def __post_init__(self) -> None:
         inputs = FEATURES if self.hidden is None else self.hidden.shape[0]
