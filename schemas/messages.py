@@ -401,7 +401,7 @@ class LockstepNote(Model):
 class GroundTruth(Message):
     """True state of the simulated robot. No functional-level service may read it."""
 
-    schema_version: ClassVar[int] = 2
+    schema_version: ClassVar[int] = 3
     position_m: Vector3
     yaw_rad: float
     velocity_body_mps: Vector3
@@ -413,6 +413,12 @@ class GroundTruth(Message):
     cones_touched: list[Name] = Field(default_factory=list, max_length=64)
     motors_held: bool = Field(
         default=True, description="The executive level holds both setpoints at zero (e-stop, or no fresh command)."
+    )
+    last_setpoint_ns: int | None = Field(
+        default=None,
+        ge=0,
+        description="Sim time the executive level last took a setpoint, ns: its watchdog counts from it. None before "
+        "the first, after an e-stop, or when the emulated motor board drives.",
     )
 
 

@@ -363,6 +363,7 @@ class Simulation:
             collisions=self.referee.collisions,
             cones_touched=sorted(self.referee.touched_at_s)[:64],
             motors_held=self.motors_held(),
+            last_setpoint_ns=None if self.voltage_input is not None else self.controller.last_command_ns,
         )
 
     def motors_held(self) -> bool:

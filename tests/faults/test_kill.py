@@ -70,8 +70,7 @@ def analyse(recording: Path, fault: Injector) -> dict[str, float | None]:
     """Latencies of the fault from the recording."""
     assert fault.at_wall_ns is not None
     commands: list[tuple[int, int, bool]] = []  # (wall ns received, sim stamp ns, both setpoints zero)
-    held: list[tuple[int, bool]] = []  # (sim stamp ns, motors held)
-    clock: list[tuple[int, int]] = []  # (wall ns received, sim stamp ns) of the ground truth: wall to sim time
+    held: list[tuple[int, bool, int | None]] = []  # (sim stamp ns, motors held, the executive's last setpoint ns)
     safe_stop_wall: int | None = None
     resumed_wall: int | None = None
     with recording.open("rb") as stream:
@@ -83,8 +82,7 @@ def analyse(recording: Path, fault: Injector) -> dict[str, float | None]:
                 commands.append((message.log_time, command["header"]["stamp_ns"], zero))
             elif topic == keys.GROUND_TRUTH.key():
                 truth = json.loads(message.data)
-                held.append((truth["header"]["stamp_ns"], truth["motors_held"]))
-                clock.append((message.log_time, truth["header"]["stamp_ns"]))
+                held.append((truth["header"]["stamp_ns"], truth["motors_held"], truth["last_setpoint_ns"]))
             elif topic == keys.FSM_TRANSITION.key() and message.log_time > fault.at_wall_ns:
                 transition = json.loads(message.data)
                 if transition["to_state"] == "safe_stop" and safe_stop_wall is None:
@@ -98,16 +96,17 @@ def analyse(recording: Path, fault: Injector) -> dict[str, float | None]:
         "resumed_after_fault_s": None if resumed_wall is None else (resumed_wall - fault.at_wall_ns) / 1e9,
         "held_after_stream_stopped_s": None,
     }
-    # the command stream's gap that follows the fault, in sim time (the watchdog lives in sim time), from when the
-    # next command was due after the last one arrived: at 6x a few ms of delivery on a loaded machine are tens
-    # of simulated ms between the last command's stamp and its arrival, which the watchdog rightly counts from
+    # the command stream's gap that follows the fault; it stopped at the executive level when the next setpoint
+    # was due after the last one it took, in sim time (its watchdog lives in sim time). When that last one was
+    # taken is the simulator's own word (the ground truth's last_setpoint_ns), not a guess from the recorder's
+    # receipt times: on a loaded machine at 6x a few ms of delivery are tens of simulated ms.
     after = [c for c in commands if c[0] >= fault.at_wall_ns - 200_000_000]
-    for (w0, s0, _z0), (_w1, s1, _z1) in itertools.pairwise(after):
+    for (_w0, s0, _z0), (_w1, s1, _z1) in itertools.pairwise(after):
         if s1 - s0 > 500_000_000:
-            arrived_ns = max([s0] + [stamp for wall, stamp in clock if wall <= w0])  # sim time when it arrived
-            stopped_ns = arrived_ns + COMMAND_PERIOD_S * 1e9
-            first_held = next((t for t, h in held if t >= s0 and h), None)
-            if first_held is not None:
+            first_held = next((t for t, h, _last in held if t >= s0 and h), None)
+            taken = [last for t, _h, last in held if last is not None and first_held is not None and t <= first_held]
+            if first_held is not None and taken:  # an e-stop first clears the last setpoint: the one before it
+                stopped_ns = max(taken) + COMMAND_PERIOD_S * 1e9
                 result["held_after_stream_stopped_s"] = (first_held - stopped_ns) / 1e9
             break
     return result

@@ -59,6 +59,25 @@ def test_straight_and_turning_motion_follow_eq2() -> None:
     assert truth.yaw_rate_rps == pytest.approx(omega, rel=0.02)
 
 
+def test_the_ground_truth_says_when_the_executive_took_its_last_setpoint_and_when_it_holds_the_motors() -> None:
+    sim = make()
+    assert sim.ground_truth().motors_held and sim.ground_truth().last_setpoint_ns is None
+    drive(sim, 5.0, 5.0, 1.0)
+    taken = sim.t_ns - round(sim.dt * 1e9)  # the last command was taken before the last step
+    truth = sim.ground_truth()
+    assert truth.last_setpoint_ns == taken and not truth.motors_held
+    timeout_ns = round(sim.rover.drive.watchdog_timeout_s * 1e9)
+    while sim.t_ns - taken <= timeout_ns:  # the stream stops: not held until the watchdog's timeout has passed
+        assert not sim.ground_truth().motors_held
+        sim.step()
+    truth = sim.ground_truth()
+    assert truth.motors_held and truth.last_setpoint_ns == taken
+    assert sim.t_ns - taken <= timeout_ns + round(sim.dt * 1e9)
+    sim.command(5.0, 5.0)
+    sim.set_estop(True)
+    assert sim.ground_truth().motors_held and sim.ground_truth().last_setpoint_ns is None
+
+
 def test_same_seed_and_commands_give_the_same_run() -> None:
     runs = []
     for _ in range(2):
