@@ -34,7 +34,8 @@ def test_eval_runs_generated_courses_and_matches_magellan_sim(tmp_path: Path) ->
     assert made.returncode == 0, made.stderr
     assert sorted(p.name for p in courses.glob("*.toml")) == ["open_0043.toml", "sports_0042.toml"]
     results = tmp_path / "eval" / "results.jsonl"
-    done = magellan("eval", str(courses), "--jobs", "1", "--results", str(results), "--timeout", "400",
+    # two at once on two cores: lockstep keeps each run what it is alone (compared with magellan sim below)
+    done = magellan("eval", str(courses), "--jobs", "2", "--results", str(results), "--timeout", "400",
                     timeout_s=800)  # fmt: skip
     rows = ev.read_results(results)
     print(done.stdout[-3000:])
@@ -84,13 +85,14 @@ def test_eval_runs_generated_courses_and_matches_magellan_sim(tmp_path: Path) ->
 def test_eval_sends_the_runs_to_a_dask_cluster_and_the_same_course_and_seed_at_once_give_the_same_run(
     tmp_path: Path,
 ) -> None:
-    """Two copies of one course, seed 1 each, on a cluster of two workers: the runs go to both at once (each
-    slows the other at random on two cores), and lockstep makes them one run: the same cones, touch times
-    within 0.1 s, the same score and collisions."""
+    """Two copies of one course (the hidden obstacle: one cone behind a wall and a post only the sonar finds),
+    seed 1 each, on a cluster of two workers: the runs go to both at once (each slows the other at random on two
+    cores), and lockstep makes them one run: the same cones, touch times within 0.1 s, the same score and
+    collisions."""
     distributed = pytest.importorskip("distributed")
     courses = tmp_path / "courses"
     courses.mkdir()
-    text = (COURSES / "open_field.toml").read_text()
+    text = (COURSES / "hidden_obstacle.toml").read_text()
     assert 'map = "maps/' in text
     for name in ("twin_a", "twin_b"):
         (courses / f"{name}.toml").write_text(text.replace('map = "maps/', f'map = "{COURSES}/maps/'))

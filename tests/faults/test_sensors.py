@@ -5,8 +5,8 @@ copy of its course file (``[[noise.gps_outages]]``, ``[[noise.gps_jumps]]``, ``[
 ``[[faults.camera_frozen]]``, a hidden obstacle on the way); ``magellan sim --json`` runs it and its
 recording is read back.
 
-Reduced form (CI): the 30 s dropout, the 20 m jumps, the sonar stuck at 0 m, the frozen camera. Full form
-adds the sonar stuck at the maximum range: ``make faults``.
+Reduced form (CI): one lying sensor of each kind, the 20 m GPS jumps, the sonar stuck at the maximum range,
+the frozen camera. Full form (``make faults``) adds the 30 s GPS dropout and the sonar stuck at 0 m.
 """
 
 from __future__ import annotations
@@ -49,8 +49,9 @@ SCENARIOS: dict[str, str] = {
     "sonar_stuck_at_max": OBSTACLE + "[[faults.sonar_stuck]]\nindex = 3\nvalue_m = 6.0\nstart_s = 0.0\n",
     "camera_frozen": "[[faults.camera_frozen]]\nstart_s = 20.0\nduration_s = 25.0\n",
 }
-REDUCED = ("gps_dropout_30s", "gps_jumps_20m", "sonar_stuck_at_max", "camera_frozen")
-"""The reduced form (CI); the sonar stuck at 0 m (two minutes: the run slows past the bin) is the full form's."""
+REDUCED = ("gps_jumps_20m", "sonar_stuck_at_max", "camera_frozen")
+"""The reduced form (CI), a sensor of each kind within the CI's time budget; the 30 s dropout and the sonar stuck
+at 0 m (two minutes: the run slows past the bin) are the full form's."""
 
 
 def course_with(tmp_path: Path, name: str, extra: str) -> Path:
