@@ -104,10 +104,12 @@ def analyse(recording: Path, fault: Injector) -> dict[str, float | None]:
     for (_w0, s0, _z0), (_w1, s1, _z1) in itertools.pairwise(after):
         if s1 - s0 > 500_000_000:
             first_held = next((t for t, h, _last in held if t >= s0 and h), None)
-            taken = [last for t, _h, last in held if last is not None and first_held is not None and t <= first_held]
-            if first_held is not None and taken:  # an e-stop first clears the last setpoint: the one before it
-                stopped_ns = max(taken) + COMMAND_PERIOD_S * 1e9
-                result["held_after_stream_stopped_s"] = (first_held - stopped_ns) / 1e9
+            if first_held is not None:
+                # the last setpoint taken by then (an e-stop that came first cleared it: the one before)
+                taken = [last for t, _h, last in held if t <= first_held and last is not None]
+                if taken:
+                    stopped_ns = max(taken) + COMMAND_PERIOD_S * 1e9
+                    result["held_after_stream_stopped_s"] = (first_held - stopped_ns) / 1e9
             break
     return result
 
